@@ -1,0 +1,27 @@
+"""``python -m bench AREA [AREA ...]``: run each area's benchmark (``bench/<area>.py``) in turn.
+
+Each runs in its own process so that one area's thread settings or imports do not colour another's.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+AREAS = sorted(p.stem for p in Path(__file__).parent.glob("*.py") if p.stem not in {"__init__", "__main__", "common"})
+
+
+def main(argv: list[str]) -> int:
+    areas = argv or AREAS
+    unknown = [a for a in areas if a not in AREAS]
+    if unknown:
+        print(f"unknown bench area(s) {', '.join(unknown)}; known: {', '.join(AREAS)}", file=sys.stderr)
+        return 2
+    failed = [a for a in areas if subprocess.call([sys.executable, "-m", f"bench.{a}"]) != 0]
+    if failed:
+        print(f"failed: {', '.join(failed)}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

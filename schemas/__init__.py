@@ -1,0 +1,6 @@
+"""The wire: typed messages (pydantic v2), their msgpack codec, the key space and the typed error.
+
+Importing ``schemas`` registers every message (``schemas.base.REGISTRY``); ``make schemas``
+exports their JSON Schema to ``schemas/json/`` for clients in other languages.
+"""
+from schemas import errors, geometry, grasp, sensing, service  # noqa: F401  (registers the messages)

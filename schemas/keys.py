@@ -1,0 +1,116 @@
+"""Every Zenoh key of the system, in one place. Nothing else spells a key.
+
+Layout: ``hitl/<robot>/<service>/<name>``. A service's queries and publications live under its own
+name; each running service also holds the liveliness token ``hitl/<robot>/<service>/alive``.
+``<robot>`` comes from the service config (default ``demo``), so several robots can share a
+Zenoh network without seeing each other's traffic.
+
+A :class:`QuerySpec` names a query and the message types it takes and answers; a
+:class:`TopicSpec` names a publication and its message type. Services declare queryables and
+publishers from these specs, and clients (``call()``, ``hitl call``) look up the types by key.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Generic, TypeVar
+
+from schemas.base import Message
+from schemas.service import Health, HealthRequest
+
+PREFIX = "hitl"
+DEFAULT_ROBOT = "demo"
+
+#: One Zenoh key chunk: no '/', no wildcards, no '@' (which '*' would not match).
+CHUNK_PATTERN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+#: The services of DESIGN.md, plus the simulated world that stands in for camera and arm.
+SERVICES = ("vision", "detect", "refine", "motion", "orchestrator", "sim")
+
+Req = TypeVar("Req", bound=Message)
+Rep = TypeVar("Rep", bound=Message)
+Msg = TypeVar("Msg", bound=Message)
+
+
+def check_chunk(value: str, what: str) -> str:
+    if not isinstance(value, str) or not CHUNK_PATTERN.match(value):
+        raise ValueError(f"{what} must be 1 to 64 characters of letters, digits, '_' or '-', got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class QuerySpec(Generic[Req, Rep]):
+    """A query ``hitl/<robot>/<service>/<name>`` taking ``request`` and answering ``reply``."""
+
+    service: str
+    name: str
+    request: type[Req]
+    reply: type[Rep]
+    doc: str
+
+    def key(self, robot: str) -> str:
+        return f"{PREFIX}/{check_chunk(robot, 'robot name')}/{self.service}/{self.name}"
+
+
+@dataclass(frozen=True)
+class TopicSpec(Generic[Msg]):
+    """A publication ``hitl/<robot>/<service>/<name>`` carrying ``message``."""
+
+    service: str
+    name: str
+    message: type[Msg]
+    doc: str
+
+    def key(self, robot: str) -> str:
+        return f"{PREFIX}/{check_chunk(robot, 'robot name')}/{self.service}/{self.name}"
+
+
+def health(service: str) -> QuerySpec[HealthRequest, Health]:
+    """Every service answers ``hitl/<robot>/<service>/health``."""
+    return QuerySpec(service, "health", HealthRequest, Health, "how the service is: version, machine, uptime")
+
+
+def alive_key(robot: str, service: str) -> str:
+    """The liveliness token a running service holds."""
+    return f"{PREFIX}/{check_chunk(robot, 'robot name')}/{check_chunk(service, 'service name')}/alive"
+
+
+def alive_pattern(robot: str) -> str:
+    """Matches the liveliness tokens of every service of one robot."""
+    return f"{PREFIX}/{check_chunk(robot, 'robot name')}/*/alive"
+
+
+def service_of_alive_key(key: str) -> str:
+    """The service name inside a liveliness token key."""
+    parts = str(key).split("/")
+    if len(parts) != 4 or parts[0] != PREFIX or parts[3] != "alive":
+        raise ValueError(f"not a liveliness key: {key!r}")
+    return parts[2]
+
+
+#: Every query of the system, by (service, name). Issues add their queries here.
+QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES)
+
+#: Every publication of the system.
+TOPICS: tuple[TopicSpec, ...] = ()
+
+
+def find_query(key: str, robot: str = DEFAULT_ROBOT) -> QuerySpec:
+    """The spec of a query given as a full key (``hitl/demo/refine/health``) or relative to the
+    robot (``refine/health``)."""
+    parts = key.strip("/").split("/")
+    if parts[0] == PREFIX:
+        if len(parts) < 3:
+            raise KeyError(f"{key!r} is not a query key of the form {PREFIX}/<robot>/<service>/<name>")
+        parts = parts[2:]
+    service, name = parts[0], "/".join(parts[1:])
+    for spec in QUERIES:
+        if spec.service == service and spec.name == name:
+            return spec
+    known = ", ".join(f"{s.service}/{s.name}" for s in QUERIES)
+    raise KeyError(f"no query {service}/{name}; known queries: {known}")
+
+
+def robot_of_key(key: str) -> str | None:
+    parts = key.strip("/").split("/")
+    return parts[1] if parts[0] == PREFIX and len(parts) > 1 else None

@@ -1,0 +1,35 @@
+"""``python -m services.<name>``: flags, typed config, logging, then serve until a signal."""
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Callable
+
+import zenoh
+
+from services.common.config import ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings, zenoh_config
+from services.common.service import Service, setup_logging
+
+
+def service_main(name: str, description: str, *, config_type: type[ServiceConfig] = ServiceConfig,
+                 build: Callable[[Service], None] = lambda service: None, argv: list[str] | None = None) -> int:
+    """Run one service process. ``build`` registers the service's queries and publishers."""
+    parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    add_zenoh_flags(parser)
+    add_settings_flags(parser)
+    args = parser.parse_args(argv)
+    try:
+        config = load_settings(config_type, args.settings, args.overrides)
+        zconf = zenoh_config(args)
+    except ConfigError as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    setup_logging(config.log_level)
+    service = Service(name, config, zconf)
+    build(service)
+    try:
+        service.run()
+    except zenoh.ZError as exc:  # no router at the endpoints: exit, and let the supervisor retry
+        service.log.error("cannot reach the Zenoh network: %s", exc)
+        return 1
+    return 0

@@ -1,0 +1,221 @@
+"""The service runtime: what every service process is made of.
+
+A service is a name, a typed config and a set of handlers. :class:`Service` opens the Zenoh
+session, holds the liveliness token ``hitl/<robot>/<service>/alive``, answers its health query,
+declares one queryable per :class:`~schemas.keys.QuerySpec` and one publisher per
+:class:`~schemas.keys.TopicSpec`, and closes all of it cleanly on SIGTERM or SIGINT.
+
+Queries are taken from a FIFO channel by one worker thread per queryable, so a slow handler never
+blocks Zenoh's own threads (DESIGN.md pitfalls). Every query is answered: with the typed reply, or
+with an encoded :class:`~schemas.errors.ErrorReply` through ``reply_err`` (bad_request for input
+that does not decode, the handler's own :class:`~schemas.errors.HitlError` code, internal for any
+other exception). Each query logs one line with its outcome and duration.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+from typing import Any, Callable, Generic
+
+import zenoh
+
+from schemas import codec, keys
+from schemas.base import Message
+from schemas.errors import DecodeError, ErrorCode, ErrorReply, HitlError
+from schemas.keys import QuerySpec, Req, Rep, TopicSpec, Msg
+from schemas.service import Health, HealthRequest
+from services import __version__
+from services.common.config import ServiceConfig
+
+Handler = Callable[[Any], Message]
+
+#: How long ``close()`` waits for a worker to finish the query it is handling (s).
+WORKER_JOIN_TIMEOUT_S = 5.0
+
+
+class Publisher(Generic[Msg]):
+    """A typed publisher: ``put(message)`` encodes and publishes on the spec's key."""
+
+    def __init__(self, spec: TopicSpec[Msg], key: str) -> None:
+        self.spec = spec
+        self.key = key
+        self._encoding = zenoh.Encoding(codec.encoding_label(spec.message))
+        self._publisher: zenoh.Publisher | None = None
+
+    def _declare(self, session: zenoh.Session) -> None:
+        # BLOCK: the default drops large puts under load, and a lost frame or state matters here.
+        self._publisher = session.declare_publisher(self.key, encoding=self._encoding,
+                                                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+
+    def put(self, message: Msg) -> None:
+        if not isinstance(message, self.spec.message):
+            raise TypeError(f"{self.key} publishes {self.spec.message.__name__}, got {type(message).__name__}")
+        if self._publisher is None:
+            raise RuntimeError(f"publisher {self.key} used before the service started")
+        self._publisher.put(codec.encode(message))
+
+    def _undeclare(self) -> None:
+        if self._publisher is not None:
+            self._publisher.undeclare()
+            self._publisher = None
+
+
+class Service:
+    """One service process. Register handlers, then ``run()`` (or ``start()`` / ``close()``)."""
+
+    def __init__(self, name: str, config: ServiceConfig, zenoh_config: zenoh.Config, *,
+                 version: str = __version__) -> None:
+        self.name = keys.check_chunk(name, "service name")
+        self.config = config
+        self.version = version
+        self.log = logging.getLogger(f"hitl.{name}")
+        self._zenoh_config = zenoh_config
+        self._handlers: list[tuple[QuerySpec, Handler]] = []
+        self._publishers: list[Publisher] = []
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._workers: list[threading.Thread] = []
+        self._stop = threading.Event()
+        self._started_at_s = time.time()
+        self.query(keys.health(self.name), self._health)
+
+    # -- building ---------------------------------------------------------------------------
+    def query(self, spec: QuerySpec[Req, Rep], handler: Callable[[Req], Rep]) -> None:
+        """Answer ``spec`` with ``handler(request) -> reply``. Raise a HitlError for a typed error."""
+        if spec.service != self.name:
+            raise ValueError(f"service {self.name!r} cannot serve {spec.service}/{spec.name}")
+        if self._session is not None:
+            raise RuntimeError("register queries before start()")
+        self._handlers.append((spec, handler))
+
+    def publisher(self, spec: TopicSpec[Msg]) -> Publisher[Msg]:
+        """A typed publisher on ``spec``; usable once the service has started."""
+        pub = Publisher(spec, spec.key(self.config.robot))
+        self._publishers.append(pub)
+        if self._session is not None:
+            pub._declare(self._session)
+        return pub
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("the service has not started")
+        return self._session
+
+    # -- life -------------------------------------------------------------------------------
+    def start(self) -> "Service":
+        self._session = zenoh.open(self._zenoh_config)
+        self._declared.append(self._session.liveliness().declare_token(keys.alive_key(self.config.robot, self.name)))
+        for spec, handler in self._handlers:
+            key = spec.key(self.config.robot)
+            queryable = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(self.config.queue_depth))
+            self._declared.append(queryable)
+            worker = threading.Thread(target=self._serve, args=(spec, key, handler, queryable),
+                                      name=f"{self.name}:{spec.name}", daemon=True)
+            worker.start()
+            self._workers.append(worker)
+        for pub in self._publishers:
+            pub._declare(self._session)
+        self.log.info("%s %s up: robot %s, %d queries, %d publications", self.name, self.version,
+                      self.config.robot, len(self._handlers), len(self._publishers))
+        return self
+
+    def run(self) -> None:
+        """Start, serve until SIGTERM or SIGINT, then close. For ``__main__`` of a service."""
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: self._stop.set())
+        self.start()
+        try:
+            self._stop.wait()
+        finally:
+            self.close()
+
+    def stop(self) -> None:
+        """Ask ``run()`` to return."""
+        self._stop.set()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        self._stop.set()
+        if self._session is None:
+            return
+        for pub in self._publishers:
+            pub._undeclare()
+        for entity in reversed(self._declared):
+            entity.undeclare()  # closes each queryable's channel, which ends its worker
+        self._declared.clear()
+        for worker in self._workers:
+            worker.join(WORKER_JOIN_TIMEOUT_S)
+        self._workers.clear()
+        self._session.close()
+        self._session = None
+        self.log.info("%s closed", self.name)
+
+    def __enter__(self) -> "Service":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- serving ----------------------------------------------------------------------------
+    def _serve(self, spec: QuerySpec, key: str, handler: Handler, queryable: zenoh.Queryable) -> None:
+        for query in queryable:  # ends when the queryable is undeclared
+            with query:  # a query not dropped keeps its caller waiting until the timeout
+                self._answer(spec, key, handler, query)
+
+    def _answer(self, spec: QuerySpec, key: str, handler: Handler, query: zenoh.Query) -> None:
+        start = time.perf_counter()
+        try:
+            request = self._decode_request(spec, query)
+            reply = handler(request)
+            if not isinstance(reply, spec.reply):
+                raise TypeError(f"handler of {spec.name} returned {type(reply).__name__}, not {spec.reply.__name__}")
+            payload = codec.encode(reply)
+        except HitlError as exc:
+            self._reply_error(query, key, exc.to_reply(), start)
+            return
+        except Exception as exc:  # a bug in a handler must not silence the service: answer `internal`
+            self.log.error("%s: handler failed\n%s", key, traceback.format_exc())
+            error = ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {exc}",
+                               detail={"service": self.name, "key": key})
+            self._reply_error(query, key, error, start)
+            return
+        query.reply(key, payload, encoding=zenoh.Encoding(codec.encoding_label(spec.reply)))
+        self.log.info("%s ok %.2f ms (%d B in, %d B out)", key, _ms_since(start), _payload_size(query), len(payload))
+
+    def _decode_request(self, spec: QuerySpec, query: zenoh.Query) -> Message:
+        raw = query.payload.to_bytes() if query.payload is not None else b""
+        if not raw:
+            # An empty payload means "all defaults", so `z_get hitl/demo/refine/health` just works.
+            return codec.validate_body({}, spec.request)
+        return codec.decode(raw, spec.request, max_bytes=self.config.max_payload_bytes)
+
+    def _reply_error(self, query: zenoh.Query, key: str, error: ErrorReply, start: float) -> None:
+        query.reply_err(codec.encode(error), encoding=zenoh.Encoding(codec.encoding_label(ErrorReply)))
+        level = logging.WARNING if error.code != ErrorCode.INTERNAL else logging.ERROR
+        self.log.log(level, "%s %s %.2f ms: %s", key, error.code.value, _ms_since(start), error.message)
+
+    def _health(self, _: HealthRequest) -> Health:
+        now = time.time()
+        return Health(service=self.name, version=self.version, machine=socket.gethostname(), pid=os.getpid(),
+                      started_at_s=self._started_at_s, uptime_s=now - self._started_at_s,
+                      queries=[spec.key(self.config.robot) for spec, _ in self._handlers],
+                      publications=[pub.key for pub in self._publishers])
+
+
+def _ms_since(start: float) -> float:
+    return (time.perf_counter() - start) * 1e3
+
+
+def _payload_size(query: zenoh.Query) -> int:
+    return len(query.payload) if query.payload is not None else 0
+
+
+def setup_logging(level: str = "info") -> None:
+    """One line per event: time, logger, level, message."""
+    logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")

@@ -1,0 +1,179 @@
+"""``hitl``: the operator's command line.
+
+    hitl router [--config FILE] [--listen EP ...] [--connect EP ...]   run a Zenoh router
+    hitl services [--json]                                             live services, machine, version, uptime
+    hitl call KEY --json '{...}' [--timeout S]                         one typed query, reply or error printed
+    hitl demo [--keep]                                                 router + every service, shown alive
+
+Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
+(default: a client of the router on this machine). Exit codes: 0 done, 1 the service answered an
+error, 2 bad usage or input, 3 nobody serves the key, 4 no answer in time.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from schemas import codec, keys
+from schemas.errors import CallTimeout, DecodeError, HitlError, RemoteError, Unavailable
+from schemas.service import Health, HealthRequest
+from services.common.client import call
+from services.common.config import ConfigError, add_zenoh_flags, zenoh_config
+from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router
+
+EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
+
+#: Arrays up to this many elements are printed in full by ``hitl call``; larger ones are summarized.
+PRINT_ARRAY_MAX_ELEMENTS = 64
+
+#: How long ``hitl services`` waits for each health answer (s).
+HEALTH_TIMEOUT_S = 2.0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hitl", description="Operator CLI of the HitL grasping system.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("router", help="run a Zenoh router until SIGTERM/SIGINT")
+    p.add_argument("--config", type=Path, default=DEFAULT_ROUTER_CONFIG, help="router JSON5 config")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="replaces the config's endpoints")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to join")
+
+    p = sub.add_parser("services", help="list live services with their machine, version and uptime")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    add_zenoh_flags(p)
+
+    p = sub.add_parser("call", help="send one typed request and print the reply or the error")
+    p.add_argument("key", help="full (hitl/demo/refine/health) or relative (refine/health) query key")
+    p.add_argument("--json", dest="body", default="{}", help="the request's fields as JSON (arrays as nested lists)")
+    p.add_argument("--robot", default=None, help="robot name when KEY is relative (default demo)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the reply")
+    p.add_argument("--full-arrays", action="store_true", help="print every array element")
+    add_zenoh_flags(p)
+
+    p = sub.add_parser("demo", help="start a router and every service, show them alive, stop them")
+    p.add_argument("--keep", action="store_true", help="keep running until Ctrl-C")
+
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "router":
+            return run_router(args)
+        if args.command == "services":
+            return list_services(args)
+        if args.command == "call":
+            return call_command(args)
+        from services.orchestrator.demo import run_demo  # the demo pulls in subprocess management
+        return run_demo(keep=args.keep)
+    except ConfigError as exc:
+        print(f"hitl {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except zenoh.ZError as exc:  # raised by zenoh.open when no router answers at the endpoints
+        print(f"hitl {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+
+
+def run_router(args: argparse.Namespace) -> int:
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = open_router(args.config, args.listen or None, args.connect or None)
+    except Exception as exc:  # zenoh reports a bad file or a busy port with its own error type
+        print(f"hitl router: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    with session:
+        print(f"router {session.zid()} listening on {', '.join(locators(session))}", flush=True)
+        stop.wait()
+    return EXIT_OK
+
+
+def live_services(session: zenoh.Session, robot: str) -> list[dict[str, Any]]:
+    """One row per live service: its liveliness token, then what its health query says."""
+    names = sorted({keys.service_of_alive_key(str(r.ok.key_expr))
+                    for r in session.liveliness().get(keys.alive_pattern(robot), timeout=HEALTH_TIMEOUT_S)
+                    if r.ok is not None})
+    rows = []
+    for name in names:
+        row: dict[str, Any] = {"service": name}
+        try:
+            health = call(session, keys.health(name).key(robot), HealthRequest(), Health, HEALTH_TIMEOUT_S)
+            row |= health.model_dump(include={"machine", "version", "pid", "uptime_s", "status"})
+        except HitlError as exc:
+            row |= {"status": f"alive, health failed: {exc}"}
+        rows.append(row)
+    return rows
+
+
+def list_services(args: argparse.Namespace) -> int:
+    with zenoh.open(zenoh_config(args)) as session:
+        rows = live_services(session, keys.check_chunk(args.robot, "robot"))
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return EXIT_OK
+    if not rows:
+        print(f"no live services for robot {args.robot!r}")
+        return EXIT_OK
+    print(f"{'service':<14} {'machine':<20} {'version':<9} {'pid':>7} {'uptime':>10}  status")
+    for r in rows:
+        uptime = f"{r['uptime_s']:.1f} s" if "uptime_s" in r else "-"
+        print(f"{r['service']:<14} {r.get('machine', '-'):<20} {r.get('version', '-'):<9} "
+              f"{r.get('pid', '-'):>7} {uptime:>10}  {r['status']}")
+    return EXIT_OK
+
+
+def call_command(args: argparse.Namespace) -> int:
+    try:
+        spec = keys.find_query(args.key)
+        robot = args.robot or keys.robot_of_key(args.key) or keys.DEFAULT_ROBOT
+        body = json.loads(args.body)
+        if not isinstance(body, dict):
+            raise DecodeError("--json must be a JSON object of the request's fields")
+        request = codec.validate_body(body, spec.request)
+    except (KeyError, ValueError, DecodeError) as exc:  # JSONDecodeError is a ValueError
+        print(f"hitl call: error: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=sys.stderr)
+        return EXIT_USAGE
+    with zenoh.open(zenoh_config(args)) as session:
+        try:
+            reply = call(session, spec.key(robot), request, spec.reply, args.timeout)
+        except RemoteError as exc:
+            print(json.dumps({"error": exc.reply.model_dump(mode="json")}, indent=2))
+            return EXIT_REMOTE
+        except Unavailable as exc:
+            print(f"hitl call: {exc}", file=sys.stderr)
+            return EXIT_UNAVAILABLE
+        except CallTimeout as exc:
+            print(f"hitl call: {exc}", file=sys.stderr)
+            return EXIT_TIMEOUT
+    print(json.dumps(printable(reply.model_dump(mode="python"), args.full_arrays), indent=2))
+    return EXIT_OK
+
+
+def printable(value: Any, full_arrays: bool = False) -> Any:
+    """A dumped message as JSON-ready data: wire arrays become lists, or summaries when large."""
+    if isinstance(value, dict) and set(value) == {"dtype", "shape", "data"}:
+        array = np.frombuffer(bytes(value["data"]), dtype=np.dtype(value["dtype"]).newbyteorder("<")).reshape(value["shape"])
+        if full_arrays or array.size <= PRINT_ARRAY_MAX_ELEMENTS:
+            return array.tolist()
+        numeric = array.dtype.kind in "biuf" and array.size
+        return {"dtype": value["dtype"], "shape": value["shape"],
+                **({"min": array.min().item(), "max": array.max().item()} if numeric else {})}
+    if isinstance(value, dict):
+        return {k: printable(v, full_arrays) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [printable(v, full_arrays) for v in value]
+    if hasattr(value, "value"):  # enums
+        return value.value
+    return value
+
+
+if __name__ == "__main__":
+    sys.exit(main())

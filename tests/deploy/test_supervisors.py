@@ -1,0 +1,80 @@
+"""`make up` / `make down`: both machines' supervisors on this one, restart on failure, no leftovers."""
+from __future__ import annotations
+
+import os
+import re
+import signal
+import socket
+import subprocess
+import time
+
+import pytest
+import zenoh
+
+from schemas import keys
+from schemas.service import Health, HealthRequest
+from services.common.client import call
+from services.common.config import client_of
+from tests.conftest import REPO, wait_for_token
+
+GPU_BOX_SERVICES = ("vision", "detect")
+WHEELCHAIR_SERVICES = ("refine", "motion", "orchestrator")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def program_pids(env: dict, machine: str) -> dict[str, int]:
+    out = subprocess.run(["bash", "deploy/supervise.sh", machine, "status", "--loopback"], cwd=REPO, env=env,
+                         capture_output=True, text=True).stdout
+    return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\S+)\s+RUNNING\s+pid (\d+)", out, re.M)}
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.fixture
+def env(tmp_path):
+    gpu, wheelchair = free_port(), free_port()
+    return {**os.environ, "HITL_GPU_BOX_PORT": str(gpu), "HITL_WHEELCHAIR_PORT": str(wheelchair),
+            "HITL_RUN_ROOT": str(tmp_path / "run")}
+
+
+def test_up_restart_down(env, tmp_path):
+    make = lambda target: subprocess.run(["make", "-s", target], cwd=REPO, env=env, capture_output=True, text=True,
+                                         timeout=120)
+    up = make("up")
+    try:
+        assert up.returncode == 0, up.stdout + up.stderr
+        pids = {m: program_pids(env, m) for m in ("gpu-box", "wheelchair")}
+        assert set(pids["gpu-box"]) == {"router", *GPU_BOX_SERVICES}
+        assert set(pids["wheelchair"]) == {"router", *WHEELCHAIR_SERVICES}
+        supervisors = [int((tmp_path / "run" / m / "supervisord.pid").read_text()) for m in ("gpu-box", "wheelchair")]
+
+        # Seen from the wheelchair router, the GPU box's services are there too: the routers are linked.
+        with zenoh.open(client_of(f"tcp/127.0.0.1:{env['HITL_WHEELCHAIR_PORT']}")) as session:
+            for name in GPU_BOX_SERVICES + WHEELCHAIR_SERVICES:
+                wait_for_token(session, keys.alive_key("demo", name), present=True, timeout_s=30)
+
+            victim = pids["wheelchair"]["refine"]
+            os.kill(victim, signal.SIGKILL)
+            wait_for_token(session, keys.alive_key("demo", "refine"), present=False, timeout_s=5)
+            wait_for_token(session, keys.alive_key("demo", "refine"), present=True, timeout_s=30)
+            health = call(session, keys.health("refine").key("demo"), HealthRequest(), Health)
+            assert health.pid != victim and alive(health.pid)
+        every_pid = [*supervisors, health.pid] + [p for m in pids.values() for p in m.values() if p != victim]
+    finally:
+        down = make("down")
+    assert down.returncode == 0, down.stdout + down.stderr
+    deadline = time.monotonic() + 10
+    while any(alive(p) for p in every_pid) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert [p for p in every_pid if alive(p)] == []

@@ -1,0 +1,103 @@
+"""Typed config and flags, the key module, and the exported JSON Schema."""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+from schemas import export, keys
+from services.common.config import (DEFAULT_ROUTER_ENDPOINT, ConfigError, ServiceConfig, add_settings_flags,
+                                    add_zenoh_flags, load_settings, zenoh_config)
+from tests.conftest import REPO
+
+
+def test_settings_file_and_overrides(tmp_path: Path):
+    file = tmp_path / "refine.toml"
+    file.write_text('robot = "arm2"\nqueue_depth = 4\n')
+    config = load_settings(ServiceConfig, file, ["queue_depth=8", "log_level=debug"])
+    assert (config.robot, config.queue_depth, config.log_level) == ("arm2", 8, "debug")
+
+
+@pytest.mark.parametrize("overrides, needle", [
+    (["queue_depth=0"], "queue_depth"),
+    (["queue_depth=many"], "queue_depth"),
+    (["colour=red"], "colour"),
+    (["robot=a/b"], "robot"),
+    (["noequals"], "KEY=VALUE"),
+])
+def test_bad_settings_name_the_field(overrides, needle):
+    with pytest.raises(ConfigError, match=needle):
+        load_settings(ServiceConfig, None, overrides)
+
+
+def test_unreadable_settings_files(tmp_path: Path):
+    with pytest.raises(ConfigError, match="cannot read settings file"):
+        load_settings(ServiceConfig, tmp_path / "missing.toml")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{nope")
+    with pytest.raises(ConfigError, match="does not parse"):
+        load_settings(ServiceConfig, bad)
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_zenoh_flags(parser)
+    add_settings_flags(parser)
+    return parser.parse_args(argv)
+
+
+def test_zenoh_flags_default_to_a_client_of_the_local_router():
+    conf = json.loads(zenoh_config(parse()).get_json("connect/endpoints"))
+    assert conf == [DEFAULT_ROUTER_ENDPOINT]
+    assert json.loads(zenoh_config(parse()).get_json("mode")) == "client"
+
+
+def test_zenoh_flags_are_applied():
+    conf = zenoh_config(parse("--mode", "peer", "-l", "tcp/127.0.0.1:0", "--cfg", "scouting/delay:0"))
+    assert json.loads(conf.get_json("mode")) == "peer"
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    with pytest.raises(ConfigError, match="PATH:VALUE"):
+        zenoh_config(parse("--cfg", "nocolon"))
+    with pytest.raises(ConfigError, match="cannot read zenoh config"):
+        zenoh_config(parse("-c", "/nonexistent.json5"))
+
+
+def test_key_layout():
+    assert keys.health("refine").key("demo") == "hitl/demo/refine/health"
+    assert keys.alive_key("demo", "refine") == "hitl/demo/refine/alive"
+    assert keys.service_of_alive_key("hitl/demo/refine/alive") == "refine"
+    assert keys.find_query("refine/health").reply.schema_name == "hitl.Health"
+    assert keys.find_query("hitl/arm2/refine/health").service == "refine"
+    for bad in ("", "a/b", "*", "@x", "x" * 65):
+        with pytest.raises(ValueError):
+            keys.health("refine").key(bad)
+
+
+def test_nothing_but_the_key_module_spells_a_key():
+    """'One module names every key': no other source file has a literal starting with hitl/."""
+    literal = re.compile(r"""["']hitl/""")
+    offenders = [str(p.relative_to(REPO)) for folder in ("services", "schemas", "bench")
+                 for p in (REPO / folder).rglob("*.py")
+                 if p != REPO / "schemas" / "keys.py" and literal.search(p.read_text())]
+    assert offenders == []
+
+
+def test_exported_json_schemas_are_up_to_date():
+    """`make schemas` output is committed; a changed message without a re-export fails here."""
+    on_disk = {p.name: p.read_text() for p in export.EXPORT_DIR.glob("*.json")}
+    assert on_disk == export.render(), "run `make schemas` and commit schemas/json/"
+
+
+def test_exported_schema_describes_the_envelope_and_arrays():
+    cloud = json.loads((export.EXPORT_DIR / "PointCloud.json").read_text())
+    assert cloud["properties"]["schema"] == {"const": "hitl.PointCloud"}
+    assert cloud["properties"]["version"] == {"const": 1}
+    points = cloud["properties"]["body"]["properties"]["points_m"]
+    assert points["properties"]["dtype"] == {"const": "float32"}
+    assert points["x-ndarray"] == {"dtype": "float32", "shape": [None, 3]}
+    index = json.loads((export.EXPORT_DIR / "index.json").read_text())
+    assert {"key": "hitl/<robot>/refine/health", "request": "hitl.HealthRequest", "reply": "hitl.Health",
+            "error": "hitl.ErrorReply", "doc": keys.health("refine").doc} in index["queries"]

@@ -1,0 +1,149 @@
+"""The service runtime over a real router: typed replies, typed errors, no silence."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from schemas import codec, keys
+from schemas.errors import BadRequest, CallTimeout, ErrorCode, ErrorReply, RemoteError, Unavailable
+from schemas.keys import QuerySpec
+from schemas.sensing import PointCloud
+from schemas.service import Health, HealthRequest
+from services.common.client import call
+from services.common.config import ServiceConfig, client_of
+from services.common.service import Service
+
+ECHO = QuerySpec("testsvc", "echo", PointCloud, PointCloud, "returns the cloud it got")
+FAIL = QuerySpec("testsvc", "fail", PointCloud, PointCloud, "raises inside the handler")
+SLOW = QuerySpec("testsvc", "slow", PointCloud, PointCloud, "answers after 1.5 s")
+
+#: A cloud of 16 MB of points.
+BIG_POINTS = 16 * 1024 * 1024 // 12
+
+
+def echo(cloud: PointCloud) -> PointCloud:
+    if cloud.frame == "nowhere":
+        raise BadRequest("frame 'nowhere' is not a frame", field="frame", value=cloud.frame)
+    return cloud
+
+
+def fail(cloud: PointCloud) -> PointCloud:
+    raise RuntimeError("boom")
+
+
+def slow(cloud: PointCloud) -> PointCloud:
+    time.sleep(1.5)
+    return cloud
+
+
+@pytest.fixture
+def service(router: str):
+    svc = Service("testsvc", ServiceConfig(max_payload_bytes=32 * 1024 * 1024), client_of(router))
+    svc.query(ECHO, echo)
+    svc.query(FAIL, fail)
+    svc.query(SLOW, slow)
+    with svc:
+        yield svc
+
+
+def cloud(n: int = 10, frame: str = "base") -> PointCloud:
+    return PointCloud(frame=frame, points_m=np.arange(n * 3, dtype=np.float32).reshape(n, 3))
+
+
+def raw_get(session: zenoh.Session, key: str, payload: bytes | None) -> list:
+    return list(session.get(key, payload=payload, timeout=5.0))
+
+
+def test_valid_request_gets_typed_reply(service, session):
+    reply = call(session, ECHO.key("demo"), cloud(), PointCloud)
+    assert np.array_equal(reply.points_m, cloud().points_m)
+
+
+def test_garbage_gets_bad_request_and_service_keeps_serving(service, session):
+    for garbage in (b"\xc1 not msgpack", codec.encode(HealthRequest()), b"\x93\x01\x02\x03"):
+        replies = raw_get(session, ECHO.key("demo"), garbage)
+        assert len(replies) == 1 and replies[0].err is not None
+        error = codec.decode(replies[0].err.payload.to_bytes(), ErrorReply)
+        assert error.code == ErrorCode.BAD_REQUEST and error.message
+    assert call(session, ECHO.key("demo"), cloud(3), PointCloud).points_m.shape == (3, 3)
+
+
+def test_wrong_schema_error_names_both(service, session):
+    replies = raw_get(session, ECHO.key("demo"), codec.encode(HealthRequest()))
+    error = codec.decode(replies[0].err.payload.to_bytes(), ErrorReply)
+    assert "hitl.PointCloud" in error.message and "hitl.HealthRequest" in error.message
+
+
+def test_handler_exception_gets_internal_and_next_request_succeeds(service, session):
+    with pytest.raises(RemoteError) as err:
+        call(session, FAIL.key("demo"), cloud(), PointCloud)
+    assert err.value.code == ErrorCode.INTERNAL and "boom" in err.value.message
+    assert call(session, ECHO.key("demo"), cloud(), PointCloud).frame == "base"
+
+
+def test_handler_typed_error_keeps_code_and_detail(service, session):
+    with pytest.raises(RemoteError) as err:
+        call(session, ECHO.key("demo"), cloud(frame="nowhere"), PointCloud)
+    assert err.value.code == ErrorCode.BAD_REQUEST
+    assert err.value.detail == {"field": "frame", "value": "nowhere"}
+
+
+def test_unserved_key_is_unavailable_at_once(service, session):
+    start = time.monotonic()
+    with pytest.raises(Unavailable):
+        call(session, "hitl/demo/nobody/here", cloud(), PointCloud, timeout_s=10.0)
+    assert time.monotonic() - start < 2.0  # "at once": well before the 10 s timeout
+
+
+def test_slow_handler_times_out(service, session):
+    with pytest.raises(CallTimeout):
+        call(session, SLOW.key("demo"), cloud(), PointCloud, timeout_s=0.3)
+
+
+def test_16_mb_array_round_trips(service, session):
+    big = PointCloud(frame="base", points_m=np.random.default_rng(1).normal(size=(BIG_POINTS, 3)).astype(np.float32))
+    reply = call(session, ECHO.key("demo"), big, PointCloud, timeout_s=20.0, max_bytes=32 * 1024 * 1024)
+    assert reply.points_m.tobytes() == big.points_m.tobytes()
+
+
+def test_oversize_request_gets_bad_request(router, session):
+    svc = Service("testsvc", ServiceConfig(max_payload_bytes=1000), client_of(router))
+    svc.query(ECHO, echo)
+    with svc:
+        with pytest.raises(RemoteError, match="exceeds the limit of 1000 bytes") as err:
+            call(session, ECHO.key("demo"), cloud(200), PointCloud)
+        assert err.value.code == ErrorCode.BAD_REQUEST
+        assert call(session, ECHO.key("demo"), cloud(5), PointCloud).points_m.shape == (5, 3)
+
+
+def test_health_answers_empty_payload(service, session):
+    replies = raw_get(session, keys.health("testsvc").key("demo"), None)
+    health = codec.decode(replies[0].ok.payload.to_bytes(), Health)
+    assert health.service == "testsvc" and health.uptime_s >= 0
+    assert ECHO.key("demo") in health.queries
+
+
+def test_liveliness_token_held_while_running_and_gone_after_close(router, session):
+    svc = Service("testsvc", ServiceConfig(), client_of(router)).start()
+    key = keys.alive_key("demo", "testsvc")
+    assert [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=2.0)] == [key]
+    svc.close()
+    assert list(session.liveliness().get(key, timeout=2.0)) == []
+
+
+def test_robot_name_separates_key_spaces(router, session):
+    svc = Service("testsvc", ServiceConfig(robot="arm2"), client_of(router))
+    svc.query(ECHO, echo)
+    with svc:
+        assert call(session, ECHO.key("arm2"), cloud(), PointCloud).frame == "base"
+        with pytest.raises(Unavailable):
+            call(session, ECHO.key("demo"), cloud(), PointCloud)
+
+
+def test_a_service_cannot_serve_another_services_key(router):
+    svc = Service("refine", ServiceConfig(), client_of(router))
+    with pytest.raises(ValueError, match="cannot serve testsvc/echo"):
+        svc.query(ECHO, echo)
