@@ -77,8 +77,12 @@ def add_settings_flags(parser: argparse.ArgumentParser) -> None:
                        help="override one setting, e.g. --set robot=arm2 (repeatable)")
 
 
-def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client") -> zenoh.Config:
-    """A Zenoh config from the flags. Without flags: a client of the local router."""
+def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait_for_router: bool = False) -> zenoh.Config:
+    """A Zenoh config from the flags. Without flags: a client of the local router.
+
+    ``wait_for_router``: opening the session blocks until a router answers, instead of failing at
+    once. Services use it, so that a machine's services may start before its router does.
+    """
     try:
         conf = zenoh.Config.from_file(str(args.config)) if args.config else zenoh.Config()
     except Exception as exc:  # zenoh raises its own error type for unreadable or invalid files
@@ -96,6 +100,8 @@ def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client") -> z
         inserts.append(("listen/endpoints", json.dumps(list(args.listen))))
     if args.no_multicast_scouting or not args.config:
         inserts.append(("scouting/multicast/enabled", "false"))
+    if wait_for_router:
+        inserts += [("connect/timeout_ms", "-1"), ("connect/exit_on_failure", "false")]
     for item in args.cfg:
         path, sep, value = item.partition(":")
         if not sep or not path:

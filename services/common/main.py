@@ -20,7 +20,7 @@ def service_main(name: str, description: str, *, config_type: type[ServiceConfig
     args = parser.parse_args(argv)
     try:
         config = load_settings(config_type, args.settings, args.overrides)
-        zconf = zenoh_config(args)
+        zconf = zenoh_config(args, wait_for_router=True)
     except ConfigError as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
@@ -29,7 +29,7 @@ def service_main(name: str, description: str, *, config_type: type[ServiceConfig
     build(service)
     try:
         service.run()
-    except zenoh.ZError as exc:  # no router at the endpoints: exit, and let the supervisor retry
+    except zenoh.ZError as exc:  # a Zenoh config it cannot use: exit, and let the supervisor retry
         service.log.error("cannot reach the Zenoh network: %s", exc)
         return 1
     return 0

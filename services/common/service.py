@@ -109,6 +109,8 @@ class Service:
 
     # -- life -------------------------------------------------------------------------------
     def start(self) -> "Service":
+        self.log.info("%s opening its zenoh session (connect: %s)", self.name,
+                      self._zenoh_config.get_json("connect/endpoints"))
         self._session = zenoh.open(self._zenoh_config)
         self._declared.append(self._session.liveliness().declare_token(keys.alive_key(self.config.robot, self.name)))
         for spec, handler in self._handlers:

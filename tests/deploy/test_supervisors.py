@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 import re
 import signal
-import socket
 import subprocess
 import time
 
@@ -15,16 +14,10 @@ from schemas import keys
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import client_of
-from tests.conftest import REPO, wait_for_token
+from tests.conftest import REPO, free_port, wait_for_token
 
 GPU_BOX_SERVICES = ("vision", "detect")
 WHEELCHAIR_SERVICES = ("refine", "motion", "orchestrator")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def program_pids(env: dict, machine: str) -> dict[str, int]:

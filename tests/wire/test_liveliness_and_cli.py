@@ -7,8 +7,14 @@ import signal
 import subprocess
 import sys
 
+import time
+
+import zenoh
+
 from schemas import keys
-from tests.conftest import REPO, wait_for_token
+from services.common.config import client_of
+from services.common.router import open_router
+from tests.conftest import REPO, free_port, wait_for_token
 
 
 def hitl(router: str, *args: str, timeout: float = 30) -> subprocess.CompletedProcess:
@@ -72,3 +78,23 @@ def test_service_with_a_bad_setting_exits_with_a_clear_message():
     result = subprocess.run([sys.executable, "-m", "services.refine", "--set", "robot=has/slash"],
                             cwd=REPO, capture_output=True, text=True, timeout=30)
     assert result.returncode == 2 and "robot" in result.stderr and "has/slash" in result.stderr
+
+
+def test_service_started_before_its_router_waits_for_it(tmp_path):
+    """A machine's services may come up before its router: they wait instead of crashing."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-m", "services.motion", "-e", endpoint], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:  # the service is trying to connect before the router exists
+            if "opening its zenoh session" in line:
+                break
+        time.sleep(1.0)  # and keeps trying for a while
+        assert proc.poll() is None
+        with open_router(listen=[endpoint]):
+            with zenoh.open(client_of(endpoint)) as s:
+                wait_for_token(s, keys.alive_key("demo", "motion"), present=True, timeout_s=30)
+            assert proc.poll() is None
+    finally:
+        proc.kill()
+        proc.wait()
