@@ -101,3 +101,11 @@ def test_exported_schema_describes_the_envelope_and_arrays():
     index = json.loads((export.EXPORT_DIR / "index.json").read_text())
     assert {"key": "hitl/<robot>/refine/health", "request": "hitl.HealthRequest", "reply": "hitl.Health",
             "error": "hitl.ErrorReply", "doc": keys.health("refine").doc} in index["queries"]
+
+
+def test_grasp_width_limit_is_the_gripper_stroke():
+    """schemas/ must not import the services, so the stroke is repeated there; this keeps them equal."""
+    from schemas.grasp import MAX_OPENING_M
+    from services.common.gripper import GRIPPER
+
+    assert MAX_OPENING_M == GRIPPER.stroke_m

@@ -1,0 +1,151 @@
+"""``python -m services.sim``: grasp trials, batches of trials, object listing and camera captures.
+
+    python -m services.sim trial --object box_long [--grasp "x y z qx qy qz qw"] [--width W] [--seed S] [--json]
+    python -m services.sim trials --objects all --seeds 5 --out DIR
+    python -m services.sim objects
+    python -m services.sim capture --objects mug,banana --seed 1 --out DIR
+
+A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
+with the base frame) so that a ``--grasp`` given in the base frame is easy to aim.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from services.sim.objects import LIBRARY, MeshObject, load_object_config
+from services.sim.trial import TrialResult, pose_from_xyz_xyzw, run_batch, summarize, trial_on_object
+from services.sim.world import CommandError, SimWorld
+
+
+def _user_objects(args: argparse.Namespace) -> dict[str, MeshObject]:
+    return load_object_config(args.objects_config) if args.objects_config else {}
+
+
+def _mesh_entry(args: argparse.Namespace, user: dict[str, MeshObject]) -> dict[str, MeshObject]:
+    """A mesh path given on the command line becomes a user object with the given mass and friction."""
+    name = args.object
+    if Path(name).suffix.lower() in (".obj", ".stl"):
+        user = {**user, name: MeshObject(mesh=Path(name), mass_kg=args.mass, friction=args.friction,
+                                         scale=args.scale, class_name=args.class_name)}
+    return user
+
+
+def _print_trial(r: TrialResult) -> None:
+    verdict = "success" if r.success else ("collision" if r.collision else "failure")
+    if r.observed_unstable:
+        verdict += " (observed unstable)"
+    print(f"{r.object} [{r.class_name}] seed {r.seed}: {verdict}")
+    print(f"  after closing: translation {r.translation_m * 1e3:.2f} mm, rotation {np.degrees(r.rotation_rad):.2f} deg,"
+          f" tilt {r.tilt_m * 1e3:.2f} mm, width {r.width_after_close_m * 1e3:.1f} mm")
+    print(f"  during the lift: slip {r.slip_m * 1e3:.2f} mm, turn {np.degrees(r.turn_rad):.2f} deg")
+    print(f"  grasp xyz {np.round(r.grasp_xyz_m, 4).tolist()} xyzw {np.round(r.grasp_xyzw, 4).tolist()}")
+    print(f"  {r.sim_s:.2f} s simulated in {r.wall_s:.3f} s")
+
+
+def cmd_trial(args: argparse.Namespace) -> int:
+    user = _mesh_entry(args, _user_objects(args))
+    T = pose_from_xyz_xyzw(args.grasp.split()) if args.grasp else None
+    with SimWorld(user_objects=user) as world:
+        result = trial_on_object(world, args.object, args.seed, T, args.width)
+        if args.json:
+            gt = world.ground_truth()[0]
+            print(json.dumps({**asdict(result), "T_base_obj_now": gt.T_base_obj.tolist()}, indent=2))
+        else:
+            _print_trial(result)
+    return 0
+
+
+def cmd_trials(args: argparse.Namespace) -> int:
+    user = _user_objects(args)
+    names = sorted(LIBRARY) + sorted(user) if args.objects == "all" else args.objects.split(",")
+    with SimWorld(user_objects=user) as world:
+        results = run_batch(world, names, range(args.seed0, args.seed0 + args.seeds), Path(args.out),
+                            progress=not args.no_progress)
+    for name, s in summarize(results).items():
+        print(f"{name:14s} n={s['trials']:3d} success {s['success_rate']:.2f} observed {s['observed_success_rate']:.2f}"
+              f"  translation {s['translation_mm_mean']:6.2f} mm  rotation {s['rotation_deg_mean']:6.2f} deg"
+              f"  tilt {s['tilt_mm_mean']:6.2f} mm")
+    print(f"-> {Path(args.out) / 'trials.csv'}, {Path(args.out) / 'trials.json'}")
+    return 0
+
+
+def cmd_objects(args: argparse.Namespace) -> int:
+    rng = np.random.default_rng(0)
+    for name, make in LIBRARY.items():
+        spec = make(rng)
+        print(f"{name:14s} {spec.class_name:12s} {spec.category:10s} {len(spec.geoms):3d} geoms")
+    for name, obj in _user_objects(args).items():
+        print(f"{name:14s} {obj.class_name:12s} {'mesh':10s} {obj.mesh}")
+    return 0
+
+
+def cmd_capture(args: argparse.Namespace) -> int:
+    import cv2
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with SimWorld(user_objects=_user_objects(args)) as world:
+        world.reset(args.seed, args.objects.split(","))
+        for i, f in enumerate(world.capture(args.frames)):
+            cv2.imwrite(str(out / f"rgb_{i}.png"), cv2.cvtColor(f.color_rgb, cv2.COLOR_RGB2BGR))
+            cv2.imwrite(str(out / f"depth_mm_{i}.png"), np.round(f.depth_m * 1000).astype(np.uint16))
+            np.savez_compressed(out / f"frame_{i}.npz", color_rgb=f.color_rgb, depth_m=f.depth_m,
+                                instance_ids=f.instance_ids, K=f.intrinsics.matrix(), T_base_cam=f.T_base_cam)
+    print(f"-> {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__.split("\n")[0])
+    parser.add_argument("--objects-config", help="TOML file of user mesh objects ([[object]] entries)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("trial", help="one grasp trial (dissertation sec. 8.3)")
+    p.add_argument("--object", required=True, help="library name, registered user object, or .obj/.stl path")
+    p.add_argument("--grasp", help='T_base_gripper as "x y z qx qy qz qw" (default: top-down over the centre)')
+    p.add_argument("--width", type=float, help="pre-grasp opening in metres (default: the full 0.085 m stroke)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--mass", type=float, default=0.2, help="mass of a mesh object, kg")
+    p.add_argument("--friction", type=float, default=0.6, help="sliding friction of a mesh object")
+    p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (0.001 for mm)")
+    p.add_argument("--class-name", default="object", help="class name of a mesh object")
+    p.set_defaults(func=cmd_trial)
+
+    p = sub.add_parser("trials", help="default-grasp trials over objects and seeds, to CSV and JSON")
+    p.add_argument("--objects", default="all", help="'all' or comma-separated names")
+    p.add_argument("--seeds", type=int, default=5, help="number of seeds per object")
+    p.add_argument("--seed0", type=int, default=0, help="first seed")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_trials)
+
+    p = sub.add_parser("objects", help="list the object library")
+    p.set_defaults(func=cmd_objects)
+
+    p = sub.add_parser("capture", help="render a burst of RGB-D frames of a scene to PNG and NPZ")
+    p.add_argument("--objects", required=True, help="comma-separated names")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--frames", type=int, default=1)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=cmd_capture)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CommandError, KeyError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
