@@ -1,0 +1,25 @@
+"""The object-movement grasp quality measure of the dissertation's chapter 3.
+
+    from services.refine.quality import evaluate_batch
+    result = evaluate_batch(silhouette, poses, open_width_px=120, finger_width_px=20, n_lines=10)
+    result.score, result.features  # (N,), (N, 4) = (D_t, R_r deg, S_a deg, S_f px)
+
+Pure numpy/OpenCV: no Zenoh here. ``evaluate_batch`` is the fast, vectorized path;
+``evaluate_reference`` the readable one-pose-at-a-time path it is tested against.
+"""
+from .batch import evaluate_batch
+from .inputs import QualityInputError, validate_inputs
+from .reference import evaluate_reference
+from .result import LEFT, RIGHT, QualityBatch
+from .scoring import FEATURE_NAMES
+
+__all__ = [
+    "FEATURE_NAMES",
+    "LEFT",
+    "RIGHT",
+    "QualityBatch",
+    "QualityInputError",
+    "evaluate_batch",
+    "evaluate_reference",
+    "validate_inputs",
+]
