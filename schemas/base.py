@@ -20,8 +20,9 @@ def _list_to_tuple(value: Any) -> Any:
 
 #: Fixed-length float vectors. msgpack and JSON carry them as arrays (lists); strict pydantic wants
 #: tuples, so lists are turned into tuples first, the float checks stay strict.
-Vector3 = Annotated[tuple[float, float, float], BeforeValidator(_list_to_tuple)]
-Quaternion = Annotated[tuple[float, float, float, float], BeforeValidator(_list_to_tuple)]
+tuple_from_list = BeforeValidator(_list_to_tuple)
+Vector3 = Annotated[tuple[float, float, float], tuple_from_list]
+Quaternion = Annotated[tuple[float, float, float, float], tuple_from_list]
 
 
 class Struct(BaseModel):

@@ -16,7 +16,11 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from schemas.base import Message
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, RGBDBurst
+from schemas.quality import QualityReply, QualityRequest
+from schemas.sensing import RGBDFrame
 from schemas.service import Health, HealthRequest
+from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 
 PREFIX = "hitl"
 DEFAULT_ROBOT = "demo"
@@ -24,8 +28,12 @@ DEFAULT_ROBOT = "demo"
 #: One Zenoh key chunk: no '/', no wildcards, no '@' (which '*' would not match).
 CHUNK_PATTERN = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
 
-#: The services of DESIGN.md, plus the simulated world that stands in for camera and arm.
-SERVICES = ("vision", "detect", "refine", "motion", "orchestrator", "sim")
+#: The services of DESIGN.md; the drivers (``camera``, ``arm``: the simulated world or hardware);
+#: and ``sim``, the simulated world's own keys (reset, ground truth).
+SERVICES = ("vision", "detect", "refine", "motion", "orchestrator", "camera", "arm", "sim")
+
+#: The eye-in-hand camera's name.
+HAND_CAMERA = "hand"
 
 Req = TypeVar("Req", bound=Message)
 Rep = TypeVar("Rep", bound=Message)
@@ -88,11 +96,30 @@ def service_of_alive_key(key: str) -> str:
     return parts[2]
 
 
+def camera_frames(camera: str = HAND_CAMERA) -> TopicSpec[RGBDFrame]:
+    return TopicSpec("camera", f"{check_chunk(camera, 'camera name')}/rgbd", RGBDFrame, "the camera's frames as they come")
+
+
+def camera_capture(camera: str = HAND_CAMERA) -> QuerySpec[CaptureRequest, RGBDBurst]:
+    return QuerySpec("camera", f"{check_chunk(camera, 'camera name')}/capture", CaptureRequest, RGBDBurst,
+                     "a burst of consecutive frames (for the 5-frame voting of sec. 4.2)")
+
+
+QUALITY = QuerySpec("refine", "quality", QualityRequest, QualityReply,
+                    "score planar grasp poses on an object silhouette (ch. 3)")
+ARM_COMMAND = QuerySpec("arm", "command", ArmCommand, ArmCommandReply,
+                        "move to a pose, follow a velocity (with a deadman), open or close the gripper, stop")
+ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more")
+SIM_RESET = QuerySpec("sim", "reset", SimReset, SimScene, "lay out a seeded scene (simulated world only)")
+SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTruth,
+                             "object poses and masks, for evaluation only (simulated world only)")
+
 #: Every query of the system, by (service, name). Issues add their queries here.
-QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES)
+QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
+    QUALITY, camera_capture(), ARM_COMMAND, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
-TOPICS: tuple[TopicSpec, ...] = ()
+TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE)
 
 
 def find_query(key: str, robot: str = DEFAULT_ROBOT) -> QuerySpec:

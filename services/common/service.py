@@ -95,6 +95,8 @@ class Service:
 
     def publisher(self, spec: TopicSpec[Msg]) -> Publisher[Msg]:
         """A typed publisher on ``spec``; usable once the service has started."""
+        if spec.service != self.name:
+            raise ValueError(f"service {self.name!r} cannot publish {spec.service}/{spec.name}")
         pub = Publisher(spec, spec.key(self.config.robot))
         self._publishers.append(pub)
         if self._session is not None:
@@ -129,13 +131,7 @@ class Service:
 
     def run(self) -> None:
         """Start, serve until SIGTERM or SIGINT, then close. For ``__main__`` of a service."""
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: self._stop.set())
-        self.start()
-        try:
-            self._stop.wait()
-        finally:
-            self.close()
+        run_until_signal([self], self._stop)
 
     def stop(self) -> None:
         """Ask ``run()`` to return."""
@@ -208,6 +204,30 @@ class Service:
                       started_at_s=self._started_at_s, uptime_s=now - self._started_at_s,
                       queries=[spec.key(self.config.robot) for spec, _ in self._handlers],
                       publications=[pub.key for pub in self._publishers])
+
+
+def run_until_signal(services: list[Service], stop: threading.Event | None = None) -> None:
+    """Start every service, serve until SIGTERM or SIGINT (or ``stop``), then close them all.
+
+    One process may hold several services: the simulated world is the ``camera``, the ``arm`` and
+    the ``sim`` service at once, as a real robot would have a camera driver and an arm driver.
+    """
+    stop = stop_on_signals(stop)  # before start: a signal right after the token appears must not kill
+    try:
+        for service in services:
+            service.start()
+        stop.wait()
+    finally:
+        for service in reversed(services):
+            service.close()
+
+
+def stop_on_signals(stop: threading.Event | None = None) -> threading.Event:
+    """An event that SIGTERM and SIGINT set (instead of killing the process). Main thread only."""
+    stop = stop or threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
 
 
 def _ms_since(start: float) -> float:

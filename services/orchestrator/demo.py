@@ -18,13 +18,14 @@ import zenoh
 from schemas import keys
 from services.common.router import locators, open_router
 
-#: The service processes the demo starts, as ``python -m`` arguments.
-DEMO_SERVICES: dict[str, list[str]] = {
-    "vision": ["services.vision"],
-    "detect": ["services.detect"],
-    "refine": ["services.refine"],
-    "motion": ["services.motion"],
-    "orchestrator": ["services.orchestrator"],
+#: The processes the demo starts: ``python -m`` arguments, and the services each one holds.
+DEMO_PROCESSES: dict[str, tuple[list[str], tuple[str, ...]]] = {
+    "sim": (["services.sim", "serve"], ("camera", "arm", "sim")),  # the simulated world: camera and arm drivers
+    "vision": (["services.vision"], ("vision",)),
+    "detect": (["services.detect"], ("detect",)),
+    "refine": (["services.refine"], ("refine",)),
+    "motion": (["services.motion"], ("motion",)),
+    "orchestrator": (["services.orchestrator"], ("orchestrator",)),
 }
 
 #: How long the demo waits for every service to come alive (s).
@@ -58,20 +59,22 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT) -> int:
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
         print(f"router listening on {endpoint}; logs in {LOG_DIR}", flush=True)
+        # Every process is started before any is waited for, so their start-ups overlap.
         procs: dict[str, subprocess.Popen] = {}
         try:
-            for name, module in DEMO_SERVICES.items():
+            for name, (module, _) in DEMO_PROCESSES.items():
                 log = open(LOG_DIR / f"{name}.log", "w")
                 procs[name] = subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", f"robot={robot}"],
                                                stdout=log, stderr=subprocess.STDOUT)
-            missing = wait_alive(router, robot, set(DEMO_SERVICES), STARTUP_TIMEOUT_S)
+            expected = {service for _, services in DEMO_PROCESSES.values() for service in services}
+            missing = wait_alive(router, robot, expected, STARTUP_TIMEOUT_S)
             for row in live_services(router, robot):
                 print(f"  {row['service']:<13} alive on {row.get('machine', '?')}, version {row.get('version', '?')}, "
                       f"pid {row.get('pid', '?')}, up {row.get('uptime_s', 0):.1f} s, {row['status']}")
             if missing:
                 print(f"not alive after {STARTUP_TIMEOUT_S:g} s: {', '.join(sorted(missing))} (see their logs)")
                 return 1
-            print(f"all {len(procs)} services alive")
+            print(f"all {len(expected)} services alive in {len(procs)} processes")
             if keep:
                 stop = threading.Event()
                 for sig in (signal.SIGTERM, signal.SIGINT):

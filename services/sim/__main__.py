@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from services.sim.objects import LIBRARY, MeshObject, load_object_config
+from services.sim.serve import add_serve_parser
 from services.sim.trial import TrialResult, pose_from_xyz_xyzw, run_batch, summarize, trial_on_object
 from services.sim.world import CommandError, SimWorld
 
@@ -125,6 +126,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_trials)
+
+    add_serve_parser(sub)
 
     p = sub.add_parser("objects", help="list the object library")
     p.set_defaults(func=cmd_objects)

@@ -17,7 +17,8 @@ from services.common.config import client_of
 from tests.conftest import REPO, free_port, wait_for_token
 
 GPU_BOX_SERVICES = ("vision", "detect")
-WHEELCHAIR_SERVICES = ("refine", "motion", "orchestrator")
+WHEELCHAIR_SERVICES = ("refine", "motion", "orchestrator", "camera", "arm", "sim")
+WHEELCHAIR_PROGRAMS = ("refine", "motion", "orchestrator", "sim")
 
 
 def program_pids(env: dict, machine: str) -> dict[str, int]:
@@ -49,7 +50,7 @@ def test_up_restart_down(env, tmp_path):
         assert up.returncode == 0, up.stdout + up.stderr
         pids = {m: program_pids(env, m) for m in ("gpu-box", "wheelchair")}
         assert set(pids["gpu-box"]) == {"router", *GPU_BOX_SERVICES}
-        assert set(pids["wheelchair"]) == {"router", *WHEELCHAIR_SERVICES}
+        assert set(pids["wheelchair"]) == {"router", *WHEELCHAIR_PROGRAMS}
         supervisors = [int((tmp_path / "run" / m / "supervisord.pid").read_text()) for m in ("gpu-box", "wheelchair")]
 
         # Seen from the wheelchair router, the GPU box's services are there too: the routers are linked.

@@ -15,7 +15,10 @@ from schemas.errors import DecodeError, ErrorCode, ErrorReply
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, PoseStamped
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
+from schemas.quality import QualityReply, QualityRequest
 from schemas.service import Health, HealthRequest
+from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 
 RNG = np.random.default_rng(7)
 
@@ -32,6 +35,22 @@ def frame(h=48, w=64) -> RGBDFrame:
                      depth_m=RNG.uniform(0, 2, (h, w)).astype(np.float32), T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))
 
 
+def arm_state() -> ArmState:
+    return ArmState(stamp_s=1.0, T_base_gripper=pose(), T_base_gripper_cmd=pose(), twist_base=(0, 0, 0.1, 0, 0, 0),
+                    mode="pose", moving=True, at_limit=False, protective_stop=False, gripper_width_m=0.085,
+                    gripper_width_cmd_m=0.085, gripper_force_n=0.0, gripper_moving=False, object_detected=False)
+
+
+def truth() -> GroundTruth:
+    return GroundTruth(stamp_s=2.0, objects=[ObjectTruth(instance_id=1, name="mug", class_name="cup",
+                                                         T_base_obj=pose(FRAME_BASE, "object_1"),
+                                                         card_corners_base=RNG.normal(size=(4, 3)),
+                                                         bounds_base=RNG.normal(size=(2, 3)))],
+                       instance_ids=RNG.integers(-1, 3, (48, 64), dtype=np.int32), T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))
+
+
+N_POSES, N_LINES = 7, 4
+
 #: One valid instance of every message; the test below fails if a new message is not added here.
 EXAMPLES = {
     "hitl.ErrorReply": ErrorReply(code=ErrorCode.BAD_REQUEST, message="no", detail={"field": "x", "n": [1, 2]}),
@@ -43,6 +62,24 @@ EXAMPLES = {
     "hitl.PointCloud": PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(500, 3)).astype(np.float32),
                                   colors_rgb=RNG.integers(0, 255, (500, 3), dtype=np.uint8)),
     "hitl.GraspList": GraspList(grasps=[Grasp(pose=pose(), width_m=0.04, score=0.8, category="top")]),
+    "hitl.QualityRequest": QualityRequest(silhouette=RNG.integers(0, 2, (30, 40), dtype=np.uint8),
+                                          poses_px=RNG.uniform(0, 29, (N_POSES, 3)), open_width_px=20.0,
+                                          finger_width_px=6.0, n_lines=N_LINES, with_lines=True),
+    "hitl.QualityReply": QualityReply(
+        score=RNG.uniform(size=N_POSES), collision=RNG.integers(0, 2, N_POSES).astype(bool),
+        missing=np.zeros(N_POSES, bool), features=np.full((N_POSES, 4), np.nan), feature_scores=RNG.uniform(size=(N_POSES, 4)),
+        translation_px=RNG.normal(size=N_POSES), line_offset_px=np.linspace(-2, 2, N_LINES),
+        grasp_point_px=RNG.normal(size=(N_POSES, 2, N_LINES, 2)), contact=np.ones((N_POSES, 2, N_LINES), bool),
+        normal=RNG.normal(size=(N_POSES, 2, N_LINES, 2))),
+    "hitl.CaptureRequest": CaptureRequest(n_frames=5),
+    "hitl.RGBDBurst": RGBDBurst(frames=[frame(), frame()]),
+    "hitl.ArmState": arm_state(),
+    "hitl.ArmCommand": ArmCommand(command=Velocity(twist_base=(0.1, 0, 0, 0, 0, 0.2), deadman_s=0.2)),
+    "hitl.ArmCommandReply": ArmCommandReply(state=arm_state()),
+    "hitl.SimReset": SimReset(seed=3, objects=["mug", "cell_phone"], placement="random"),
+    "hitl.SimScene": SimScene(objects=[SimObject(instance_id=1, name="mug", class_name="cup", category="cup")], at_rest=True),
+    "hitl.GroundTruthRequest": GroundTruthRequest(with_mask=True),
+    "hitl.GroundTruth": truth(),
 }
 
 
@@ -51,7 +88,11 @@ def assert_same(a, b) -> None:
     for name in type(a).model_fields:
         va, vb = getattr(a, name), getattr(b, name)
         if isinstance(va, np.ndarray):
-            assert va.dtype == vb.dtype and va.shape == vb.shape and np.array_equal(va, vb)
+            assert va.dtype == vb.dtype and va.shape == vb.shape and np.array_equal(va, vb, equal_nan=va.dtype.kind == "f")
+        elif isinstance(va, list) and va and hasattr(type(va[0]), "model_fields"):
+            assert len(va) == len(vb)
+            for item_a, item_b in zip(va, vb):
+                assert_same(item_a, item_b)
         elif hasattr(type(va), "model_fields"):
             assert_same(va, vb)
         else:
@@ -205,3 +246,12 @@ def test_any_finite_cloud_round_trips(points):
 def test_random_bytes_never_crash_the_decoder(payload):
     with pytest.raises(DecodeError):
         codec.decode(payload, PointCloud)
+
+
+@pytest.mark.parametrize("command", [
+    MoveTo(pose=pose(), speed_mps=0.1), Velocity(twist_base=(0, 0, 0, 0, 0, 0.1), deadman_s=0.5),
+    GripperCommand(action="width", width_m=0.03, force_n=30.0), Stop(),
+])
+def test_every_arm_command_kind_round_trips(command):
+    back = codec.decode(codec.encode(ArmCommand(command=command)), ArmCommand)
+    assert type(back.command) is type(command) and back.command.kind == command.kind

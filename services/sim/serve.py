@@ -1,0 +1,252 @@
+"""The simulated world as Zenoh services: ``python -m services.sim serve``.
+
+One process, three services, the keys a real robot's drivers would offer (``schemas/keys.py``):
+
+* ``camera``: frames published on ``camera/hand/rgbd`` (``camera_fps``, 0 = off) and bursts on
+  the ``camera/hand/capture`` query;
+* ``arm``: ``arm/state`` published at ``state_hz``, ``arm/command`` (move to a pose, velocity with
+  a deadman, gripper, stop); bad commands get a typed ``unsafe`` error and nothing moves;
+* ``sim``: ``sim/reset`` to a seeded scene and ``sim/ground_truth`` for evaluation.
+
+The world runs in real time on one physics thread, and only there: SimWorld is not thread-safe and
+its EGL renderer is bound to the thread that made it, so query handlers hand their work to that
+thread (``in_world``) and wait for the result. Safety: when a service named in ``stop_when_lost`` (the ``motion`` service that
+commands the arm) loses its liveliness token, the arm stops at once; velocity commands stop by
+themselves when their deadman runs out.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import sys
+import threading
+import time
+from concurrent.futures import Future
+from pathlib import Path
+from typing import Callable, TypeVar
+
+import numpy as np
+from pydantic import Field
+
+from schemas import keys
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
+from schemas.errors import BadRequest, NotFound, Unavailable, Unsafe
+from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
+from schemas.sensing import Intrinsics, RGBDFrame
+from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
+from services.common.config import ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings, zenoh_config
+from services.common.service import Service, setup_logging, stop_on_signals
+from services.common.watch import ServiceWatch
+from services.sim import world as sim_world
+from services.sim.camera import Frame
+from services.sim.objects import load_object_config
+
+log = logging.getLogger("hitl.sim")
+T = TypeVar("T")
+
+#: Longest a handler waits for the physics thread (a 30-frame burst renders in about 3 s).
+JOB_TIMEOUT_S = 10.0
+
+
+class SimConfig(ServiceConfig):
+    seed: int = Field(0, ge=0)
+    """Seed of the scene laid out at start."""
+    objects: list[str] = ["box_long", "mug", "cell_phone"]
+    """Objects of the scene laid out at start."""
+    camera_fps: float = Field(2.0, ge=0, le=30)
+    """Rate of published frames; each costs about 85 ms of one core to render. 0: bursts only."""
+    state_hz: float = Field(100.0, gt=0, le=1000)
+    """Rate of ``arm/state``."""
+    stop_when_lost: list[str] = ["motion"]
+    """Services whose disappearance stops the arm: whoever commands it."""
+    objects_config: Path | None = None
+    """TOML file of user mesh objects (see services/sim/objects.py)."""
+
+
+def intrinsics_message(frame: Frame) -> Intrinsics:
+    k = frame.intrinsics
+    return Intrinsics(width_px=k.width_px, height_px=k.height_px, fx_px=k.fx_px, fy_px=k.fy_px, cx_px=k.cx_px, cy_px=k.cy_px)
+
+
+def frame_message(frame: Frame) -> RGBDFrame:
+    return RGBDFrame(camera=frame.camera, stamp_s=frame.stamp_s, intrinsics=intrinsics_message(frame),
+                     color_rgb=frame.color_rgb, depth_m=frame.depth_m,
+                     T_base_cam=Pose.from_matrix(frame.T_base_cam, FRAME_BASE, FRAME_CAMERA))
+
+
+def state_message(s: sim_world.ArmState) -> ArmState:
+    return ArmState(stamp_s=s.stamp_s, T_base_gripper=Pose.from_matrix(s.T_base_gripper, FRAME_BASE, FRAME_GRIPPER),
+                    T_base_gripper_cmd=Pose.from_matrix(s.T_base_gripper_cmd, FRAME_BASE, FRAME_GRIPPER),
+                    twist_base=tuple(float(v) for v in s.twist_base), mode=s.mode, moving=s.moving,
+                    at_limit=s.at_limit, protective_stop=s.protective_stop, gripper_width_m=max(0.0, s.gripper_width_m),
+                    gripper_width_cmd_m=max(0.0, s.gripper_width_cmd_m), gripper_force_n=s.gripper_force_n,
+                    gripper_moving=s.gripper_moving, object_detected=s.object_detected)
+
+
+class SimDriver:
+    """The world, its physics thread, and the handlers of the three services."""
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        user = load_object_config(config.objects_config) if config.objects_config else {}
+        self.world = sim_world.SimWorld(user_objects=user)
+        self.world.reset(config.seed, config.objects)
+        self.stopped = threading.Event()
+        self._jobs: queue.Queue[tuple[Callable[[], object], Future]] = queue.Queue()
+        self._wake = threading.Event()
+        self.camera = self.arm = None  # the publishers, set by attach()
+
+    def attach(self, camera: Service, arm: Service, sim: Service) -> None:
+        camera.query(keys.camera_capture(), self.capture)
+        arm.query(keys.ARM_COMMAND, self.command)
+        sim.query(keys.SIM_RESET, self.reset)
+        sim.query(keys.SIM_GROUND_TRUTH, self.ground_truth)
+        self.camera = camera.publisher(keys.camera_frames())
+        self.arm = arm.publisher(keys.ARM_STATE)
+
+    # -- physics thread ----------------------------------------------------------------------
+    def run(self) -> None:
+        """Step the world in real time; publish state and frames at their rates."""
+        state_period = 1.0 / self.config.state_hz
+        frame_period = 1.0 / self.config.camera_fps if self.config.camera_fps else None
+        last = time.monotonic()
+        next_frame = last
+        while not self.stopped.is_set():
+            now = time.monotonic()
+            self._run_jobs()
+            # Catch up with the wall clock, at most 0.1 s at once (after a long render or a pause).
+            self.world.step(min(now - last, 0.1))
+            last = now
+            self.arm.put(state_message(self.world.arm_state()))
+            if frame_period and now >= next_frame:
+                self.camera.put(frame_message(self.world.capture(1)[0]))
+                next_frame = now + frame_period
+            # Sleep until the next state tick, or until a job arrives.
+            self._wake.wait(max(0.0, state_period - (time.monotonic() - now)))
+            self._wake.clear()
+        self._run_jobs()
+
+    def _run_jobs(self) -> None:
+        while True:
+            try:
+                fn, future = self._jobs.get_nowait()
+            except queue.Empty:
+                return
+            if future.set_running_or_notify_cancel():
+                try:
+                    future.set_result(fn())
+                except BaseException as exc:  # handed back to the waiting handler, which answers it
+                    future.set_exception(exc)
+
+    def in_world(self, fn: Callable[[], T], timeout_s: float = JOB_TIMEOUT_S) -> T:
+        """Run ``fn`` on the physics thread and return its result (or raise its exception)."""
+        if self.stopped.is_set():
+            raise Unavailable("the simulated world is shutting down")
+        future: Future = Future()
+        self._jobs.put((fn, future))
+        self._wake.set()
+        return future.result(timeout_s)
+
+    def on_commander_lost(self, name: str) -> None:
+        log.warning("%s is gone: stopping the arm", name)
+        self._jobs.put((self.world.stop, Future()))  # from a Zenoh thread: do not wait here
+        self._wake.set()
+
+    # -- handlers -------------------------------------------------------------------------------
+    def capture(self, request: CaptureRequest) -> RGBDBurst:
+        frames = self.in_world(lambda: self.world.capture(request.n_frames))
+        return RGBDBurst(frames=[frame_message(f) for f in frames])
+
+    def command(self, request: ArmCommand) -> ArmCommandReply:
+        cmd = request.command
+
+        def execute() -> ArmState:
+            if isinstance(cmd, MoveTo):
+                if (cmd.pose.parent, cmd.pose.child) != (FRAME_BASE, FRAME_GRIPPER):
+                    raise BadRequest(f"move_to takes a {FRAME_BASE} -> {FRAME_GRIPPER} pose, got "
+                                     f"{cmd.pose.parent} -> {cmd.pose.child}", field="pose")
+                self.world.move_to(cmd.pose.matrix(), cmd.speed_mps)
+            elif isinstance(cmd, Velocity):
+                self.world.set_velocity(cmd.twist_base, cmd.deadman_s)
+            elif isinstance(cmd, GripperCommand):
+                self.world.gripper(self._gripper_target(cmd), cmd.force_n)
+            elif isinstance(cmd, Stop):
+                self.world.stop()
+            return state_message(self.world.arm_state())
+
+        try:
+            return ArmCommandReply(state=self.in_world(execute))
+        except sim_world.CommandError as exc:
+            raise Unsafe(str(exc), command=cmd.kind) from None
+
+    @staticmethod
+    def _gripper_target(cmd: GripperCommand) -> str | float:
+        if cmd.action == "width":
+            if cmd.width_m is None:
+                raise BadRequest("gripper action 'width' needs width_m", field="width_m")
+            return cmd.width_m
+        return cmd.action
+
+    def reset(self, request: SimReset) -> SimScene:
+        try:
+            truth, at_rest = self.in_world(lambda: (
+                self.world.reset(request.seed, request.objects, placement=request.placement), self.world.at_rest))
+        except sim_world.CommandError as exc:
+            error = NotFound if "unknown" in str(exc).lower() else BadRequest
+            raise error(str(exc), objects=request.objects) from None
+        return SimScene(objects=[SimObject(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
+                                           category=o.category) for o in truth], at_rest=at_rest)
+
+    def ground_truth(self, request: GroundTruthRequest) -> GroundTruth:
+        def read() -> tuple:
+            mask = T_base_cam = None
+            if request.with_mask:
+                mask = self.world.render_clean()[2].astype(np.int32)
+                T_base_cam = Pose.from_matrix(self.world.T_base_cam(), FRAME_BASE, FRAME_CAMERA)
+            return self.world.ground_truth(), self.world.time_s, mask, T_base_cam
+
+        truth, stamp, mask, T_base_cam = self.in_world(read)
+        objects = [ObjectTruth(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
+                               T_base_obj=Pose.from_matrix(o.T_base_obj, FRAME_BASE, f"object_{o.instance_id}"),
+                               card_corners_base=o.card_corners_base, bounds_base=o.bounds_base) for o in truth]
+        return GroundTruth(stamp_s=stamp, objects=objects, instance_ids=mask, T_base_cam=T_base_cam)
+
+
+def add_serve_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run the simulated world as the camera, arm and sim services")
+    add_zenoh_flags(p)
+    add_settings_flags(p)
+    p.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    try:
+        config = load_settings(SimConfig, args.settings, args.overrides)
+        zconf = zenoh_config(args, wait_for_router=True)
+    except ConfigError as exc:
+        print(f"python -m services.sim serve: error: {exc}", file=sys.stderr)
+        return 2
+    setup_logging(config.log_level)
+    driver = SimDriver(config)
+    services = [Service(name, config, zconf) for name in ("camera", "arm", "sim")]
+    driver.attach(*services)
+    physics = threading.Thread(target=driver.run, name="sim-physics", daemon=True)
+    watch = None
+    stop = stop_on_signals()
+    try:
+        for service in services:
+            service.start()
+        physics.start()
+        watch = ServiceWatch(services[1].session, config.robot, set(config.stop_when_lost), driver.on_commander_lost)
+        stop.wait()
+    finally:
+        driver.stopped.set()
+        driver._wake.set()
+        physics.join(5)
+        if watch is not None:
+            watch.close()
+        for service in reversed(services):
+            service.close()
+        driver.world.close()
+    return 0

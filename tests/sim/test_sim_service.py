@@ -1,0 +1,205 @@
+"""The simulated world over a real router: the keys a real driver offers, typed errors, safety."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from schemas import codec, keys
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
+from schemas.errors import ErrorCode, ErrorReply, RemoteError
+from schemas.geometry import Pose
+from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
+from services.common.client import call
+from services.common.config import client_of
+from services.common.router import locators, open_router
+from tests.conftest import REPO, wait_for_token
+
+DOWN = (1.0, 0.0, 0.0, 0.0)  # gripper z (approach) pointing down: 180 deg about x
+
+
+@pytest.fixture(scope="module")
+def sim_endpoint(tmp_path_factory):
+    """One router and one simulated world (its log in a temp folder) for the module."""
+    log = open(tmp_path_factory.mktemp("sim") / "sim.log", "w")
+    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
+        endpoint = locators(router)[0]
+        proc = subprocess.Popen([sys.executable, "-m", "services.sim", "serve", "-e", endpoint,
+                                 "--set", "camera_fps=0", "--set", 'objects=["box_long", "mug"]'],
+                                cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            yield endpoint
+        finally:
+            proc.terminate()
+            proc.wait(20)
+            log.close()
+
+
+@pytest.fixture(scope="module")
+def sim(sim_endpoint):
+    """A client session of the module's router, once the world's three services are alive."""
+    with zenoh.open(client_of(sim_endpoint)) as session:
+        for name in ("camera", "arm", "sim"):
+            wait_for_token(session, keys.alive_key("demo", name), present=True, timeout_s=60)
+        yield session
+
+
+def command(session, cmd) -> ArmState:
+    return call(session, keys.ARM_COMMAND.key("demo"), ArmCommand(command=cmd), ArmCommandReply, 10).state
+
+
+class StateLog:
+    """Every arm state published, as it arrives."""
+
+    def __init__(self, session):
+        self.states: list[ArmState] = []
+        self.arrivals: list[float] = []
+        self._event = threading.Event()
+        self._sub = session.declare_subscriber(keys.ARM_STATE.key("demo"), self._on)
+
+    def _on(self, sample):
+        self.states.append(codec.decode(sample.payload.to_bytes(), ArmState))
+        self.arrivals.append(time.monotonic())
+        self._event.set()
+
+    def wait_until(self, predicate, timeout_s: float) -> ArmState:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.states and predicate(self.states[-1]):
+                return self.states[-1]
+            self._event.wait(0.05)
+            self._event.clear()
+        raise AssertionError(f"no matching arm state within {timeout_s} s; last: {self.states[-1] if self.states else None}")
+
+    def close(self):
+        self._sub.undeclare()
+
+
+def position(state: ArmState) -> np.ndarray:
+    return np.array(state.T_base_gripper.position_m)
+
+
+def pose(x, y, z) -> Pose:
+    return Pose(parent="base", child="gripper", position_m=(x, y, z), orientation_xyzw=DOWN)
+
+
+def test_arm_state_streams_at_100_hz_in_sim_time(sim):
+    log = StateLog(sim)
+    try:
+        log.wait_until(lambda s: len(log.states) >= 60, 20)
+    finally:
+        log.close()
+    stamps = np.array([s.stamp_s for s in log.states])
+    assert np.all(np.diff(stamps) >= 0)
+    assert np.median(np.diff(stamps)) <= 0.0105  # one state per 10 ms of simulated time
+
+
+def test_capture_returns_a_burst(sim):
+    burst = call(sim, keys.camera_capture().key("demo"), CaptureRequest(n_frames=3), RGBDBurst, 30)
+    assert len(burst.frames) == 3
+    stamps = [f.stamp_s for f in burst.frames]
+    assert stamps == sorted(stamps) and stamps[2] - stamps[0] == pytest.approx(2 / 30, abs=0.005)
+    frame = burst.frames[0]
+    assert frame.color_rgb.shape == (480, 640, 3) and frame.depth_m.shape == (480, 640)
+    valid = frame.depth_m[frame.depth_m > 0]
+    assert valid.size > 0.5 * frame.depth_m.size and 0.1 < np.median(valid) < 1.0
+
+
+def test_move_to_reaches_the_pose(sim):
+    log = StateLog(sim)
+    try:
+        command(sim, MoveTo(pose=pose(0.45, 0.05, 0.30), speed_mps=0.3))
+        reached = log.wait_until(lambda s: np.linalg.norm(position(s) - [0.45, 0.05, 0.30]) < 0.003 and not s.moving, 20)
+        assert reached.mode == "idle"
+    finally:
+        log.close()
+
+
+@pytest.mark.parametrize("bad, code", [
+    ({"kind": "move_to", "pose": {"parent": "base", "child": "gripper", "position_m": [2.0, 0, 0.3],
+                                  "orientation_xyzw": list(DOWN)}}, ErrorCode.UNSAFE),
+    ({"kind": "move_to", "pose": {"parent": "base", "child": "gripper", "position_m": [0.5, 0, float("nan")],
+                                  "orientation_xyzw": list(DOWN)}}, ErrorCode.BAD_REQUEST),
+    ({"kind": "move_to", "pose": {"parent": "base", "child": "camera_optical", "position_m": [0.5, 0, 0.3],
+                                  "orientation_xyzw": list(DOWN)}}, ErrorCode.BAD_REQUEST),
+    ({"kind": "move_to", "pose": {"parent": "base", "child": "gripper", "position_m": [0.5, 0, 0.3],
+                                  "orientation_xyzw": list(DOWN)}, "speed_mps": 5.0}, ErrorCode.UNSAFE),
+    ({"kind": "gripper", "action": "width", "width_m": 0.2}, ErrorCode.UNSAFE),
+    ({"kind": "gripper", "action": "width"}, ErrorCode.BAD_REQUEST),
+    ({"kind": "velocity", "twist_base": [0, 0, 0.1, 0, 0, 0], "deadman_s": 30.0}, ErrorCode.UNSAFE),
+    ({"kind": "teleport"}, ErrorCode.BAD_REQUEST),
+])
+def test_bad_commands_are_refused_and_nothing_moves(sim, bad, code):
+    command(sim, Stop())
+    before = StateLog(sim)
+    try:
+        start = before.wait_until(lambda s: not s.moving, 10)
+        payload = msgpack.packb({"schema": "hitl.ArmCommand", "version": 1, "body": {"command": bad}}, use_bin_type=True)
+        reply = list(sim.get(keys.ARM_COMMAND.key("demo"), payload=payload, timeout=10))[0]
+        assert reply.err is not None
+        assert RemoteError(codec.decode(reply.err.payload.to_bytes(), ErrorReply)).code == code
+        time.sleep(0.3)
+        after = before.states[-1]
+        assert not after.moving and np.linalg.norm(position(after) - position(start)) < 1e-3
+    finally:
+        before.close()
+
+
+def test_velocity_stops_when_its_deadman_runs_out(sim):
+    log = StateLog(sim)
+    try:
+        command(sim, MoveTo(pose=pose(0.5, 0.0, 0.30), speed_mps=0.3))
+        log.wait_until(lambda s: not s.moving, 20)
+        command(sim, Velocity(twist_base=(0.0, 0.0, 0.05, 0, 0, 0), deadman_s=0.2))
+        moving = log.wait_until(lambda s: s.mode == "velocity", 5)
+        stopped = log.wait_until(lambda s: s.mode == "idle" and not s.moving, 5)
+        assert stopped.stamp_s - moving.stamp_s < 0.2 + 0.3  # deadman, then braking at the limits
+        assert position(stopped)[2] - 0.30 < 0.05 * 0.5  # it did not keep rising
+    finally:
+        log.close()
+
+
+def test_arm_stops_when_its_commander_dies(sim, sim_endpoint):
+    proc = subprocess.Popen([sys.executable, "-m", "services.motion", "-e", sim_endpoint], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = StateLog(sim)
+    try:
+        wait_for_token(sim, keys.alive_key("demo", "motion"), present=True, timeout_s=30)
+        command(sim, MoveTo(pose=pose(0.5, 0.0, 0.25), speed_mps=0.3))
+        log.wait_until(lambda s: not s.moving, 20)
+        command(sim, MoveTo(pose=pose(0.5, 0.0, 0.65), speed_mps=0.05))  # 8 s away
+        log.wait_until(lambda s: s.moving and position(s)[2] > 0.27, 10)
+        os.kill(proc.pid, signal.SIGKILL)
+        stopped = log.wait_until(lambda s: not s.moving, 5)
+        assert position(stopped)[2] < 0.45  # far from the target: it stopped on the loss, not on arrival
+        assert stopped.mode == "idle"
+    finally:
+        log.close()
+        proc.kill()
+        proc.wait()
+
+
+def test_reset_is_seeded_and_ground_truth_has_masks(sim):
+    reset = lambda seed: call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=seed, objects=["mug", "box_long"]), SimScene, 30)
+    truth = lambda: call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30)
+    scene = reset(5)
+    assert [o.name for o in scene.objects] == ["mug", "box_long"] and scene.at_rest
+    first = truth()
+    reset(6)
+    other = truth()
+    reset(5)
+    again = truth()
+    a, b, c = ([o.T_base_obj.position_m for o in t.objects] for t in (first, other, again))
+    assert np.allclose(a, c, atol=1e-6) and not np.allclose(a, b, atol=1e-3)
+    assert first.instance_ids.shape == (480, 640) and first.T_base_cam is not None
+    with pytest.raises(RemoteError) as err:
+        call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=1, objects=["unicorn"]), SimScene, 30)
+    assert err.value.code == ErrorCode.NOT_FOUND
