@@ -3,12 +3,27 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Callable
+from typing import Callable, TypeVar
 
 import zenoh
 
 from services.common.config import ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings, zenoh_config
 from services.common.service import Service, setup_logging
+
+C = TypeVar("C", bound=ServiceConfig)
+
+
+def settings_from_args(prog: str, args: argparse.Namespace, config_type: type[C]) -> tuple[C, zenoh.Config]:
+    """The typed settings and the Zenoh config from a service's flags, logging set up; a bad
+    setting ends the process with exit code 2 and a message naming it."""
+    try:
+        config = load_settings(config_type, args.settings, args.overrides)
+        zconf = zenoh_config(args, wait_for_router=True)
+    except ConfigError as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    setup_logging(config.log_level)
+    return config, zconf
 
 
 def service_main(name: str, description: str, *, config_type: type[ServiceConfig] = ServiceConfig,
@@ -17,14 +32,7 @@ def service_main(name: str, description: str, *, config_type: type[ServiceConfig
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     add_zenoh_flags(parser)
     add_settings_flags(parser)
-    args = parser.parse_args(argv)
-    try:
-        config = load_settings(config_type, args.settings, args.overrides)
-        zconf = zenoh_config(args, wait_for_router=True)
-    except ConfigError as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    setup_logging(config.log_level)
+    config, zconf = settings_from_args(parser.prog, parser.parse_args(argv), config_type)
     service = Service(name, config, zconf)
     build(service)
     try:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -35,8 +34,9 @@ from schemas.errors import BadRequest, NotFound, Unavailable, Unsafe
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
 from schemas.sensing import Intrinsics, RGBDFrame
 from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
-from services.common.config import ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings, zenoh_config
-from services.common.service import Service, setup_logging, stop_on_signals
+from services.common.config import ServiceConfig, add_settings_flags, add_zenoh_flags
+from services.common.main import settings_from_args
+from services.common.service import Service, stop_on_signals
 from services.common.watch import ServiceWatch
 from services.sim import world as sim_world
 from services.sim.camera import Frame
@@ -126,6 +126,11 @@ class SimDriver:
             self._wake.wait(max(0.0, state_period - (time.monotonic() - now)))
             self._wake.clear()
         self._run_jobs()
+
+    def shutdown(self) -> None:
+        """End the physics loop (it runs the jobs still queued first)."""
+        self.stopped.set()
+        self._wake.set()
 
     def _run_jobs(self) -> None:
         while True:
@@ -221,13 +226,7 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def serve(args: argparse.Namespace) -> int:
-    try:
-        config = load_settings(SimConfig, args.settings, args.overrides)
-        zconf = zenoh_config(args, wait_for_router=True)
-    except ConfigError as exc:
-        print(f"python -m services.sim serve: error: {exc}", file=sys.stderr)
-        return 2
-    setup_logging(config.log_level)
+    config, zconf = settings_from_args("python -m services.sim serve", args, SimConfig)
     driver = SimDriver(config)
     services = [Service(name, config, zconf) for name in ("camera", "arm", "sim")]
     driver.attach(*services)
@@ -241,8 +240,7 @@ def serve(args: argparse.Namespace) -> int:
         watch = ServiceWatch(services[1].session, config.robot, set(config.stop_when_lost), driver.on_commander_lost)
         stop.wait()
     finally:
-        driver.stopped.set()
-        driver._wake.set()
+        driver.shutdown()
         physics.join(5)
         if watch is not None:
             watch.close()
