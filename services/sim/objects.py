@@ -11,6 +11,8 @@ Class names follow COCO where COCO has one (the segmentation network's vocabular
 """
 from __future__ import annotations
 
+import dataclasses
+
 import glob
 import hashlib
 import logging
@@ -364,10 +366,20 @@ def load_object_config(path: str | Path) -> dict[str, MeshObject]:
         collision = "meshes/mug/collision_*.obj"   # optional
     """
     path = Path(path)
-    doc = tomllib.loads(path.read_text())
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ValueError(f"object config {path}: {exc}") from None
     out = {}
-    for entry in doc.get("object", []):
+    fields = {f.name for f in dataclasses.fields(MeshObject)} - {"mesh"}
+    for k, entry in enumerate(doc.get("object", [])):
         entry = dict(entry)
+        if "mesh" not in entry:
+            raise ValueError(f"object config {path}: [[object]] entry {k} has no 'mesh'")
+        unknown = set(entry) - fields - {"mesh"}
+        if unknown:
+            raise ValueError(f"object config {path}: [[object]] entry {k} has unknown keys {sorted(unknown)}; "
+                             f"known: mesh, {', '.join(sorted(fields))}")
         mesh = path.parent / entry.pop("mesh")
         if "collision" in entry:
             entry["collision"] = str(path.parent / entry["collision"])
