@@ -1,0 +1,69 @@
+"""The RGB-D frame every vision and detection module works on, whatever its source.
+
+A source is the simulated world or a real camera (over the ``camera/<cam>/capture`` key), or a
+recording on disk (``services/vision/replay.py``). Algorithm modules take :class:`RGBD` and plain
+numpy arrays; they know nothing of Zenoh or msgpack.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.geometry import FRAME_BASE, FRAME_CAMERA, Pose
+from schemas.sensing import Intrinsics, RGBDFrame
+
+
+@dataclass(frozen=True)
+class RGBD:
+    """One registered colour + depth image.
+
+    ``depth_m`` is the z-depth along the optical axis (camera frame C: x right, y down, z forward),
+    0 where the sensor has no reading. ``T_base_cam`` places C in the base frame B, or is None for
+    a recording without camera poses (results then stay in C).
+    """
+
+    color_rgb: np.ndarray          # (H, W, 3) uint8
+    depth_m: np.ndarray            # (H, W) float32
+    intrinsics: Intrinsics
+    T_base_cam: np.ndarray | None  # (4, 4) or None
+    stamp_s: float = 0.0
+    camera: str = "hand"
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.depth_m.shape
+
+    def points_cam(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) points in C of the valid depth pixels (inside ``mask`` when given), row-major order."""
+        valid = self.depth_m > 0
+        if mask is not None:
+            valid &= mask.astype(bool)
+        rows, cols = np.nonzero(valid)
+        z = self.depth_m[rows, cols].astype(np.float64)
+        k = self.intrinsics
+        return np.column_stack(((cols - k.cx_px) * z / k.fx_px, (rows - k.cy_px) * z / k.fy_px, z))
+
+    def points_base(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) points in B; needs ``T_base_cam``."""
+        if self.T_base_cam is None:
+            raise ValueError("this frame has no camera pose (T_base_cam); its points exist only in the camera frame")
+        p = self.points_cam(mask)
+        return p @ self.T_base_cam[:3, :3].T + self.T_base_cam[:3, 3]
+
+    def deproject(self, u_px: float, v_px: float, depth_m: float) -> np.ndarray:
+        """The point in C seen at pixel (u = column, v = row) at ``depth_m``."""
+        k = self.intrinsics
+        return np.array([(u_px - k.cx_px) * depth_m / k.fx_px, (v_px - k.cy_px) * depth_m / k.fy_px, depth_m])
+
+    @classmethod
+    def from_message(cls, frame: RGBDFrame) -> "RGBD":
+        return cls(color_rgb=frame.color_rgb, depth_m=frame.depth_m, intrinsics=frame.intrinsics,
+                   T_base_cam=frame.T_base_cam.matrix(), stamp_s=frame.stamp_s, camera=frame.camera)
+
+    def to_message(self) -> RGBDFrame:
+        if self.T_base_cam is None:
+            raise ValueError("a frame on the wire carries its camera pose; this one has none")
+        return RGBDFrame(camera=self.camera, stamp_s=self.stamp_s, intrinsics=self.intrinsics,
+                         color_rgb=self.color_rgb, depth_m=self.depth_m,
+                         T_base_cam=Pose.from_matrix(self.T_base_cam, FRAME_BASE, FRAME_CAMERA))
