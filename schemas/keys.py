@@ -17,6 +17,7 @@ from typing import Generic, TypeVar
 
 from schemas.base import Message
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, RGBDBurst
+from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, TeleopInput, ViewRequest
 from schemas.quality import QualityReply, QualityRequest
 from schemas.sensing import RGBDFrame
 from schemas.service import Health, HealthRequest
@@ -110,16 +111,22 @@ QUALITY = QuerySpec("refine", "quality", QualityRequest, QualityReply,
 ARM_COMMAND = QuerySpec("arm", "command", ArmCommand, ArmCommandReply,
                         "move to a pose, follow a velocity (with a deadman), open or close the gripper, stop")
 ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more")
+MOTION_EXECUTE = QuerySpec("motion", "execute", ExecuteRequest, ExecuteReply,
+                           "execute a grasp: open, pre-grasp, approach, close, lift")
+MOTION_VIEW = QuerySpec("motion", "view", ViewRequest, ArmState, "move the hand camera to a predefined view pose")
+MOTION_STOP = QuerySpec("motion", "stop", MotionStopRequest, MotionStopReply,
+                        "stop whatever the motion service is doing and brake the arm")
+MOTION_TELEOP = TopicSpec("motion", "teleop", TeleopInput, "the user's three inputs (c1, c2, c3) of sec. 7.2")
 SIM_RESET = QuerySpec("sim", "reset", SimReset, SimScene, "lay out a seeded scene (simulated world only)")
 SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTruth,
                              "object poses and masks, for evaluation only (simulated world only)")
 
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
-    QUALITY, camera_capture(), ARM_COMMAND, SIM_RESET, SIM_GROUND_TRUTH)
+    QUALITY, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
-TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE)
+TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP)
 
 
 def find_query(key: str, robot: str = DEFAULT_ROBOT) -> QuerySpec:

@@ -79,3 +79,30 @@ def spawn(router: str) -> Iterator[Callable[..., subprocess.Popen]]:
         if proc.poll() is None:
             proc.kill()
         proc.wait()
+
+
+@pytest.fixture(scope="module")
+def sim_endpoint(tmp_path_factory) -> Iterator[str]:
+    """A router and the simulated world (``python -m services.sim serve``, its log in a temp
+    folder), shared by one test module; yields the router's endpoint."""
+    log = open(tmp_path_factory.mktemp("sim") / "sim.log", "w")
+    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
+        endpoint = locators(router)[0]
+        proc = subprocess.Popen([sys.executable, "-m", "services.sim", "serve", "-e", endpoint,
+                                 "--set", "camera_fps=0", "--set", 'objects=["box_long", "mug"]'],
+                                cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            yield endpoint
+        finally:
+            proc.terminate()
+            proc.wait(20)
+            log.close()
+
+
+@pytest.fixture(scope="module")
+def sim(sim_endpoint: str) -> Iterator[zenoh.Session]:
+    """A client session of the simulated world's router, once its camera, arm and sim services are alive."""
+    with zenoh.open(client_of(sim_endpoint)) as session:
+        for name in ("camera", "arm", "sim"):
+            wait_for_token(session, keys.alive_key("demo", name), present=True, timeout_s=60)
+        yield session

@@ -81,6 +81,7 @@ class Service:
         self._declared: list[Any] = []
         self._workers: list[threading.Thread] = []
         self._stop = threading.Event()
+        self._after_start: list[Callable[[Service], None]] = []
         self._started_at_s = time.time()
         self.query(keys.health(self.name), self._health)
 
@@ -103,6 +104,10 @@ class Service:
             pub._declare(self._session)
         return pub
 
+    def after_start(self, callback: Callable[["Service"], None]) -> None:
+        """Call ``callback(service)`` once the session is open (to subscribe, start threads, ...)."""
+        self._after_start.append(callback)
+
     @property
     def session(self) -> zenoh.Session:
         if self._session is None:
@@ -114,7 +119,6 @@ class Service:
         self.log.info("%s opening its zenoh session (connect: %s)", self.name,
                       self._zenoh_config.get_json("connect/endpoints"))
         self._session = zenoh.open(self._zenoh_config)
-        self._declared.append(self._session.liveliness().declare_token(keys.alive_key(self.config.robot, self.name)))
         for spec, handler in self._handlers:
             key = spec.key(self.config.robot)
             queryable = self._session.declare_queryable(key, zenoh.handlers.FifoChannel(self.config.queue_depth))
@@ -125,6 +129,10 @@ class Service:
             self._workers.append(worker)
         for pub in self._publishers:
             pub._declare(self._session)
+        for callback in self._after_start:
+            callback(self)
+        # The token comes last: "alive" means every query of the service is being served.
+        self._declared.append(self._session.liveliness().declare_token(keys.alive_key(self.config.robot, self.name)))
         self.log.info("%s %s up: robot %s, %d queries, %d publications", self.name, self.version,
                       self.config.robot, len(self._handlers), len(self._publishers))
         return self

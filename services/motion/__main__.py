@@ -1,7 +1,9 @@
-"""python -m services.motion: grasp execution and assisted velocity control (ch. 7); so far it answers health only."""
+"""python -m services.motion: grasp execution, view poses and stop (ch. 7) over the arm driver keys."""
 import sys
 
 from services.common.main import service_main
+from services.motion.wiring import MotionConfig, build
 
 if __name__ == "__main__":
-    sys.exit(service_main("motion", "The motion service: grasp execution and assisted velocity control (ch. 7); so far it answers health only."))
+    sys.exit(service_main("motion", "The motion service: grasp execution, view poses, stop (ch. 7).",
+                          config_type=MotionConfig, build=build))

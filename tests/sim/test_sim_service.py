@@ -20,36 +20,9 @@ from schemas.geometry import Pose
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.common.config import client_of
-from services.common.router import locators, open_router
 from tests.conftest import REPO, wait_for_token
 
 DOWN = (1.0, 0.0, 0.0, 0.0)  # gripper z (approach) pointing down: 180 deg about x
-
-
-@pytest.fixture(scope="module")
-def sim_endpoint(tmp_path_factory):
-    """One router and one simulated world (its log in a temp folder) for the module."""
-    log = open(tmp_path_factory.mktemp("sim") / "sim.log", "w")
-    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
-        endpoint = locators(router)[0]
-        proc = subprocess.Popen([sys.executable, "-m", "services.sim", "serve", "-e", endpoint,
-                                 "--set", "camera_fps=0", "--set", 'objects=["box_long", "mug"]'],
-                                cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            yield endpoint
-        finally:
-            proc.terminate()
-            proc.wait(20)
-            log.close()
-
-
-@pytest.fixture(scope="module")
-def sim(sim_endpoint):
-    """A client session of the module's router, once the world's three services are alive."""
-    with zenoh.open(client_of(sim_endpoint)) as session:
-        for name in ("camera", "arm", "sim"):
-            wait_for_token(session, keys.alive_key("demo", name), present=True, timeout_s=60)
-        yield session
 
 
 def command(session, cmd) -> ArmState:

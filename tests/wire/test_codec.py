@@ -16,6 +16,7 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, Pose
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
+from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
 from schemas.quality import QualityReply, QualityRequest
 from schemas.service import Health, HealthRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
@@ -80,6 +81,12 @@ EXAMPLES = {
     "hitl.SimScene": SimScene(objects=[SimObject(instance_id=1, name="mug", class_name="cup", category="cup")], at_rest=True),
     "hitl.GroundTruthRequest": GroundTruthRequest(with_mask=True),
     "hitl.GroundTruth": truth(),
+    "hitl.ExecuteRequest": ExecuteRequest(grasp=Grasp(pose=pose(), width_m=0.05, score=0.5), lift_m=0.1, hold_s=1.0),
+    "hitl.ExecuteReply": ExecuteReply(holding=True, gripper_width_m=0.03, stages=[StageTime(stage="close", seconds=0.8)]),
+    "hitl.ViewRequest": ViewRequest(index=1),
+    "hitl.MotionStopRequest": MotionStopRequest(),
+    "hitl.MotionStopReply": MotionStopReply(interrupted=["execute"]),
+    "hitl.TeleopInput": TeleopInput(c1=1, c2=0, c3=-1),
 }
 
 
@@ -255,3 +262,10 @@ def test_random_bytes_never_crash_the_decoder(payload):
 def test_every_arm_command_kind_round_trips(command):
     back = codec.decode(codec.encode(ArmCommand(command=command)), ArmCommand)
     assert type(back.command) is type(command) and back.command.kind == command.kind
+
+
+def test_teleop_inputs_are_minus_one_zero_or_one():
+    env = envelope_of("hitl.TeleopInput")
+    env["body"]["c2"] = 2
+    with pytest.raises(DecodeError, match="c2"):
+        codec.decode(pack(env), TeleopInput)

@@ -1,0 +1,98 @@
+"""The motion service's queries: execute a grasp, go to a view pose, stop.
+
+One operation at a time moves the arm (a second gets ``busy``); ``motion/stop`` is served on its
+own worker thread, so it cuts any operation short at once and brakes the arm.
+"""
+from __future__ import annotations
+
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+from pydantic import Field
+
+from schemas import keys
+from schemas.base import Quaternion, Struct, Vector3
+from schemas.driver import ArmState
+from schemas.errors import BadRequest, Busy
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, ViewRequest
+from services.common.config import ServiceConfig
+from services.common.service import Service
+from services.motion.arm import ArmClient
+from services.motion.execution import ExecutionParams, execute_grasp
+
+
+class ViewPose(Struct):
+    position_m: Vector3
+    orientation_xyzw: Quaternion
+
+
+class MotionConfig(ServiceConfig):
+    view_poses: list[ViewPose] = Field(default_factory=lambda: [
+        # [choice] two top-down views 0.45 m above the table centre, the second turned 180 deg about
+        # the vertical, so the hand camera (offset along the gripper's y) sees the scene from both sides.
+        ViewPose(position_m=(0.5, -0.06, 0.45), orientation_xyzw=(1.0, 0.0, 0.0, 0.0)),
+        ViewPose(position_m=(0.5, 0.06, 0.45), orientation_xyzw=(0.0, 1.0, 0.0, 0.0)),
+    ], min_length=1)
+    """The predefined view poses for scanning (T_base_gripper), sec. 7.1."""
+    view_speed_mps: float = Field(0.25, gt=0, le=0.5)
+
+
+class Motion:
+    def __init__(self, service: Service, config: MotionConfig, params: ExecutionParams = ExecutionParams()) -> None:
+        self.service = service
+        self.config = config
+        self.params = params
+        self.arm: ArmClient | None = None
+        self._busy = threading.Lock()
+        self._stop = threading.Event()
+        self._current: str | None = None
+        service.query(keys.MOTION_EXECUTE, self.execute)
+        service.query(keys.MOTION_VIEW, self.view)
+        service.query(keys.MOTION_STOP, self.stop)
+        service.after_start(self._follow_arm)
+
+    def _follow_arm(self, service: Service) -> None:
+        self.arm = ArmClient(service.session, self.config.robot)
+
+    @contextmanager
+    def _operation(self, name: str) -> Iterator[None]:
+        """One arm-moving operation at a time; a stop request applies to the one running."""
+        if not self._busy.acquire(blocking=False):
+            raise Busy(f"the arm is busy with {self._current}", current=self._current)
+        try:
+            self._current = name
+            self._stop.clear()
+            yield
+        finally:
+            self._current = None
+            self._busy.release()
+
+    def execute(self, request: ExecuteRequest) -> ExecuteReply:
+        pose = request.grasp.pose
+        if pose.parent != FRAME_BASE:
+            raise BadRequest(f"the grasp must be in the {FRAME_BASE!r} frame, got {pose.parent!r}", field="grasp.pose.parent")
+        with self._operation("execute"):
+            result = execute_grasp(self.arm, pose.matrix(), request.lift_m, request.hold_s, self._stop, self.params)
+        return ExecuteReply(holding=result.holding, gripper_width_m=result.gripper_width_m, stages=result.stages)
+
+    def view(self, request: ViewRequest) -> ArmState:
+        if request.index >= len(self.config.view_poses):
+            raise BadRequest(f"view pose {request.index} does not exist; there are {len(self.config.view_poses)}",
+                             field="index")
+        v = self.config.view_poses[request.index]
+        T = Pose(parent=FRAME_BASE, child=FRAME_GRIPPER, position_m=v.position_m, orientation_xyzw=v.orientation_xyzw).matrix()
+        with self._operation(f"view {request.index}"):
+            return self.arm.move_to(T, self.config.view_speed_mps, self.params.move_timeout_s, self._stop)
+
+    def stop(self, _: MotionStopRequest) -> MotionStopReply:
+        interrupted = [self._current] if self._current else []
+        self._stop.set()
+        if self.arm is not None:
+            self.arm.stop()
+        return MotionStopReply(interrupted=interrupted)
+
+
+def build(service: Service) -> Motion:
+    return Motion(service, service.config)
