@@ -17,7 +17,8 @@ from typing import Generic, TypeVar
 
 from schemas.base import Message
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, RGBDBurst
-from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, TeleopInput, ViewRequest
+from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
+                            TeleopInput, ViewRequest)
 from schemas.quality import QualityReply, QualityRequest
 from schemas.sensing import RGBDFrame
 from schemas.service import Health, HealthRequest
@@ -116,17 +117,20 @@ MOTION_EXECUTE = QuerySpec("motion", "execute", ExecuteRequest, ExecuteReply,
 MOTION_VIEW = QuerySpec("motion", "view", ViewRequest, ArmState, "move the hand camera to a predefined view pose")
 MOTION_STOP = QuerySpec("motion", "stop", MotionStopRequest, MotionStopReply,
                         "stop whatever the motion service is doing and brake the arm")
+MOTION_ASSIST = QuerySpec("motion", "assist", AssistRequest, AssistState,
+                          "start the assisted velocity control (sec. 7.2) on a selected point; motion/stop ends it")
 MOTION_TELEOP = TopicSpec("motion", "teleop", TeleopInput, "the user's three inputs (c1, c2, c3) of sec. 7.2")
+MOTION_ASSIST_STATE = TopicSpec("motion", "assist_state", AssistState, "mode and hint of the assisted velocity control")
 SIM_RESET = QuerySpec("sim", "reset", SimReset, SimScene, "lay out a seeded scene (simulated world only)")
 SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTruth,
                              "object poses and masks, for evaluation only (simulated world only)")
 
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
-    QUALITY, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, SIM_RESET, SIM_GROUND_TRUTH)
+    QUALITY, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
-TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP)
+TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP, MOTION_ASSIST_STATE)
 
 
 def find_query(key: str, robot: str = DEFAULT_ROBOT) -> QuerySpec:

@@ -7,6 +7,7 @@ from pydantic import Field
 
 from schemas.base import Message, Struct
 from schemas.grasp import Grasp
+from schemas.sensing import RGBDFrame
 
 
 class StageTime(Struct):
@@ -73,3 +74,32 @@ class TeleopInput(Message):
     c1: Literal[-1, 0, 1]
     c2: Literal[-1, 0, 1]
     c3: Literal[-1, 0, 1]
+
+
+class AssistRequest(Message):
+    """Start the assisted velocity control (path b2 of Fig. 7.1) on the point the user selected."""
+
+    schema_name = "hitl.AssistRequest"
+    schema_version = 1
+
+    frame: RGBDFrame
+    """The image the user selected in (its depth de-projects the pixel)."""
+    pixel_uv: tuple[float, float] = Field(strict=False)
+    """(u = column, v = row) of the selected point."""
+
+
+class AssistState(Message):
+    """What the assisted velocity control is doing; published on ``motion/assist_state``."""
+
+    schema_name = "hitl.AssistState"
+    schema_version = 1
+
+    active: bool
+    mode: Literal["pregrasp", "direction", "finetune", "final"]
+    note: str
+    """The one-line hint of the current stage for the GUI."""
+    last_switch: str
+    """Why the mode last changed."""
+    approach: Literal["top-down", "side"] | None = None
+    sphere_phi_theta_r: tuple[float, float, float] | None = Field(None, strict=False)
+    """G on the virtual sphere around the object point: (phi rad, theta rad, r m)."""

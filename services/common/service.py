@@ -82,6 +82,7 @@ class Service:
         self._workers: list[threading.Thread] = []
         self._stop = threading.Event()
         self._after_start: list[Callable[[Service], None]] = []
+        self._before_close: list[Callable[[Service], None]] = []
         self._started_at_s = time.time()
         self.query(keys.health(self.name), self._health)
 
@@ -107,6 +108,10 @@ class Service:
     def after_start(self, callback: Callable[["Service"], None]) -> None:
         """Call ``callback(service)`` once the session is open (to subscribe, start threads, ...)."""
         self._after_start.append(callback)
+
+    def before_close(self, callback: Callable[["Service"], None]) -> None:
+        """Call ``callback(service)`` when the service closes, while its session is still open."""
+        self._before_close.append(callback)
 
     @property
     def session(self) -> zenoh.Session:
@@ -150,6 +155,8 @@ class Service:
         self._stop.set()
         if self._session is None:
             return
+        for callback in self._before_close:
+            callback(self)
         for pub in self._publishers:
             pub._undeclare()
         for entity in reversed(self._declared):

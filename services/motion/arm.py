@@ -122,6 +122,10 @@ class ArmClient:
         time.sleep(0.05)  # let the fingers start before "not moving" can mean "done"
         return self.wait_until(lambda s: not s.gripper_moving, timeout_s, stop, what=f"{action} the gripper")
 
+    def send_gripper(self, action: str) -> ArmState:
+        """Open or close without waiting (the assisted control keeps its loop running)."""
+        return self.send(GripperCommand(action=action))
+
     def velocity(self, twist_base: tuple[float, ...], deadman_s: float) -> ArmState:
         return self.send(Velocity(twist_base=twist_base, deadman_s=deadman_s))
 

@@ -1,4 +1,4 @@
-"""The motion service's queries: execute a grasp, go to a view pose, stop.
+"""The motion service's queries: execute a grasp, go to a view pose, assisted control, stop.
 
 One operation at a time moves the arm (a second gets ``busy``); ``motion/stop`` is served on its
 own worker thread, so it cuts any operation short at once and brakes the arm.
@@ -14,13 +14,18 @@ from pydantic import Field
 from schemas import keys
 from schemas.base import Quaternion, Struct, Vector3
 from schemas.driver import ArmState
-from schemas.errors import BadRequest, Busy
+from schemas import codec
+from schemas.errors import BadRequest, Busy, HitlError
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
-from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, ViewRequest
+from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
+                            TeleopInput, ViewRequest)
 from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.motion.arm import ArmClient
+from services.motion.assisted import AssistedInputError, pregrasp_target
 from services.motion.execution import ExecutionParams, execute_grasp
+from services.motion.teleop import AssistSession, state_message
+from services.vision.frames import RGBD
 
 
 class ViewPose(Struct):
@@ -51,10 +56,34 @@ class Motion:
         service.query(keys.MOTION_EXECUTE, self.execute)
         service.query(keys.MOTION_VIEW, self.view)
         service.query(keys.MOTION_STOP, self.stop)
+        service.query(keys.MOTION_ASSIST, self.assist)
+        self._assist_state = service.publisher(keys.MOTION_ASSIST_STATE)
+        self._session: AssistSession | None = None
         service.after_start(self._follow_arm)
+        service.before_close(self._finish)
+        self._assist_thread: threading.Thread | None = None
 
     def _follow_arm(self, service: Service) -> None:
         self.arm = ArmClient(service.session, self.config.robot)
+        service.session.declare_subscriber(keys.MOTION_TELEOP.key(self.config.robot), self._on_teleop)
+
+    def _finish(self, _: Service) -> None:
+        """Closing: end any operation (the arm brakes) before the session goes."""
+        self._stop.set()
+        if self._assist_thread is not None:
+            self._assist_thread.join(2.0)
+        if self.arm is not None:
+            self.arm.stop()
+            self.arm.close()
+
+    def _on_teleop(self, sample) -> None:
+        session = self._session
+        if session is None:
+            return
+        try:
+            session.on_input(codec.decode(sample.payload.to_bytes(), TeleopInput))
+        except HitlError as exc:  # a bad input is no input: the session treats silence as release
+            self.service.log.warning("bad teleop input ignored: %s", exc)
 
     @contextmanager
     def _operation(self, name: str) -> Iterator[None]:
@@ -85,6 +114,33 @@ class Motion:
         T = Pose(parent=FRAME_BASE, child=FRAME_GRIPPER, position_m=v.position_m, orientation_xyzw=v.orientation_xyzw).matrix()
         with self._operation(f"view {request.index}"):
             return self.arm.move_to(T, self.config.view_speed_mps, self.params.move_timeout_s, self._stop)
+
+    def assist(self, request: AssistRequest) -> AssistState:
+        """Start the assisted velocity control on the selected point; runs until ``motion/stop``."""
+        frame = RGBD.from_message(request.frame)
+        u, v = request.pixel_uv
+        try:
+            target = pregrasp_target(u, v, frame.depth_m, frame.intrinsics.matrix(), frame.T_base_cam)
+        except AssistedInputError as exc:
+            raise BadRequest(str(exc), field=exc.field) from None
+        if not self._busy.acquire(blocking=False):
+            raise Busy(f"the arm is busy with {self._current}", current=self._current)
+        self._current = "assist"
+        self._stop.clear()
+        session = AssistSession(self.arm, target, self._stop, self._assist_state.put)
+        self._session = session
+
+        def run() -> None:
+            try:
+                session.run()
+            finally:
+                self._session = None
+                self._current = None
+                self._busy.release()
+
+        self._assist_thread = threading.Thread(target=run, name="motion:assist", daemon=True)
+        self._assist_thread.start()
+        return state_message(None, session.controller, active=True)
 
     def stop(self, _: MotionStopRequest) -> MotionStopReply:
         interrupted = [self._current] if self._current else []

@@ -3,6 +3,7 @@
     hitl router [--config FILE] [--listen EP ...] [--connect EP ...]   run a Zenoh router
     hitl services [--json]                                             live services, machine, version, uptime
     hitl call KEY --json '{...}' [--timeout S]                         one typed query, reply or error printed
+    hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
 
 Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
@@ -60,6 +61,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-arrays", action="store_true", help="print every array element")
     add_zenoh_flags(p)
 
+    p = sub.add_parser("teleop", help="drive the assisted velocity control (sec. 7.2) from the keyboard")
+    p.add_argument("--at", type=pixel, default=None, metavar="U,V",
+                   help="start it on this pixel of view pose 0's image (else join a running session)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
     p = sub.add_parser("demo", help="start a router and every service, show them alive, stop them")
     p.add_argument("--keep", action="store_true", help="keep running until Ctrl-C")
 
@@ -71,14 +78,36 @@ def main(argv: list[str] | None = None) -> int:
             return list_services(args)
         if args.command == "call":
             return call_command(args)
+        if args.command == "teleop":
+            from services.orchestrator.teleop import run_teleop
+            with zenoh.open(zenoh_config(args)) as session:
+                return run_teleop(session, keys.check_chunk(args.robot, "robot"), args.at)
         from services.orchestrator.demo import run_demo  # the demo pulls in subprocess management
         return run_demo(keep=args.keep)
     except ConfigError as exc:
         print(f"hitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except RemoteError as exc:
+        print(f"hitl {args.command}: {exc}", file=sys.stderr)
+        return EXIT_REMOTE
+    except Unavailable as exc:
+        print(f"hitl {args.command}: {exc}", file=sys.stderr)
+        return EXIT_UNAVAILABLE
+    except CallTimeout as exc:
+        print(f"hitl {args.command}: {exc}", file=sys.stderr)
+        return EXIT_TIMEOUT
     except zenoh.ZError as exc:  # raised by zenoh.open when no router answers at the endpoints
         print(f"hitl {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
         return EXIT_UNAVAILABLE
+
+
+def pixel(text: str) -> tuple[float, float]:
+    """``U,V`` (column, row) for argparse."""
+    try:
+        u, v = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want U,V (column,row), got {text!r}") from None
+    return u, v
 
 
 def run_router(args: argparse.Namespace) -> int:

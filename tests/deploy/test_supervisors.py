@@ -11,6 +11,7 @@ import pytest
 import zenoh
 
 from schemas import keys
+from schemas.errors import CallTimeout, Unavailable
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import client_of
@@ -33,6 +34,18 @@ def alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
+
+
+def health_soon(session, name: str, timeout_s: float = 10.0) -> Health:
+    """The service's health, retried while its query is still propagating through the two routers."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return call(session, keys.health(name).key("demo"), HealthRequest(), Health)
+        except (Unavailable, CallTimeout):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 @pytest.fixture
@@ -62,7 +75,7 @@ def test_up_restart_down(env, tmp_path):
             os.kill(victim, signal.SIGKILL)
             wait_for_token(session, keys.alive_key("demo", "refine"), present=False, timeout_s=5)
             wait_for_token(session, keys.alive_key("demo", "refine"), present=True, timeout_s=30)
-            health = call(session, keys.health("refine").key("demo"), HealthRequest(), Health)
+            health = health_soon(session, "refine")
             assert health.pid != victim and alive(health.pid)
         every_pid = [*supervisors, health.pid] + [p for m in pids.values() for p in m.values() if p != victim]
     finally:

@@ -16,7 +16,7 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, Pose
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
-from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
+from schemas.motion import AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
 from schemas.quality import QualityReply, QualityRequest
 from schemas.service import Health, HealthRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
@@ -87,6 +87,9 @@ EXAMPLES = {
     "hitl.MotionStopRequest": MotionStopRequest(),
     "hitl.MotionStopReply": MotionStopReply(interrupted=["execute"]),
     "hitl.TeleopInput": TeleopInput(c1=1, c2=0, c3=-1),
+    "hitl.AssistRequest": AssistRequest(frame=frame(), pixel_uv=(10.0, 20.0)),
+    "hitl.AssistState": AssistState(active=True, mode="direction", note="go", last_switch="pre-grasp reached",
+                                    approach="top-down", sphere_phi_theta_r=(3.1, 0.5, 0.1)),
 }
 
 
