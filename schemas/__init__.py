@@ -3,4 +3,4 @@
 Importing ``schemas`` registers every message (``schemas.base.REGISTRY``); ``make schemas``
 exports their JSON Schema to ``schemas/json/`` for clients in other languages.
 """
-from schemas import driver, errors, geometry, grasp, motion, quality, sensing, service, sim  # noqa: F401  (registers the messages)
+from schemas import driver, errors, geometry, grasp, motion, orchestrator, quality, sensing, service, sim, vision  # noqa: F401  (registers the messages)

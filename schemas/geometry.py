@@ -40,6 +40,8 @@ class Pose(Struct):
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             raise ValueError(f"quaternion norm is {norm:.6g}; a unit quaternion (norm 1 within "
                              f"{QUATERNION_NORM_TOLERANCE}) is required")
+        if abs(norm - 1.0) < 1e-12:
+            return tuple(float(v) for v in q)  # already unit: keep the bits, so round trips are exact
         return tuple(float(v) / norm for v in q)
 
     @classmethod

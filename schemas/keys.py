@@ -17,9 +17,13 @@ from typing import Generic, TypeVar
 
 from schemas.base import Message
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, RGBDBurst
+from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
+                                  WorkflowEvent)
+from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
+                            SegmentReply, SegmentRequest)
 from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
                             TeleopInput, ViewRequest)
-from schemas.quality import QualityReply, QualityRequest
+from schemas.quality import QualityReply, QualityRequest, RefineReply, RefineRequest
 from schemas.sensing import RGBDFrame
 from schemas.service import Health, HealthRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
@@ -109,6 +113,22 @@ def camera_capture(camera: str = HAND_CAMERA) -> QuerySpec[CaptureRequest, RGBDB
 
 QUALITY = QuerySpec("refine", "quality", QualityRequest, QualityReply,
                     "score planar grasp poses on an object silhouette (ch. 3)")
+VISION_SEGMENT = QuerySpec("vision", "segment", SegmentRequest, SegmentReply,
+                           "the object at a pixel: voted mask, name and votes over a burst (sec. 4.2)")
+VISION_SCENE = QuerySpec("vision", "scene", SceneRequest, SceneReply,
+                         "fuse views into object and scene clouds in the base frame (sec. 4.3)")
+VISION_LOCATE = QuerySpec("vision", "locate", LocateRequest, LocateReply,
+                          "a known object's pose and fitness by point-pair features (sec. 4.3)")
+DETECT_GRASPS = QuerySpec("detect", "grasps", DetectRequest, DetectReply,
+                          "initial grasps near a pixel, best per direction category (ch. 5)")
+ORCHESTRATOR_TASK = QuerySpec("orchestrator", "task", TaskRequest, TaskReply,
+                              "grasp the object at a pixel or a known object, through Fig. 7.1")
+ORCHESTRATOR_CONFIRM = QuerySpec("orchestrator", "confirm", ConfirmRequest, ConfirmReply,
+                                 "accept or veto the grasp a task shows")
+ORCHESTRATOR_CANCEL = QuerySpec("orchestrator", "cancel", CancelRequest, CancelReply, "stop the running task now")
+ORCHESTRATOR_EVENTS = TopicSpec("orchestrator", "events", WorkflowEvent, "every stage of every task, for the GUI")
+REFINE_GRASP = QuerySpec("refine", "grasp", RefineRequest, RefineReply,
+                         "refine a grasp (or the default top-down one) against object and scene clouds (ch. 6)")
 ARM_COMMAND = QuerySpec("arm", "command", ArmCommand, ArmCommandReply,
                         "move to a pose, follow a velocity (with a deadman), open or close the gripper, stop")
 ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more")
@@ -127,10 +147,11 @@ SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTr
 
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
-    QUALITY, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
+    VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, DETECT_GRASPS, QUALITY, REFINE_GRASP,
+    ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
-TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP, MOTION_ASSIST_STATE)
+TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP, MOTION_ASSIST_STATE, ORCHESTRATOR_EVENTS)
 
 
 def find_query(key: str, robot: str = DEFAULT_ROBOT) -> QuerySpec:

@@ -1,4 +1,4 @@
-"""The grasp quality query ``refine/quality`` (dissertation chapter 3).
+"""The refine service's queries: ``refine/quality`` (chapter 3) and ``refine/grasp`` (chapter 6).
 
 Scores N planar grasp poses on one object silhouette with the object-movement quality measure.
 Pixel coordinates: x = image column, y = image row; theta is the angle of the closing direction
@@ -10,7 +10,10 @@ import numpy as np
 from pydantic import Field
 
 from schemas.arrays import Array
-from schemas.base import Message
+from schemas.base import Message, Struct
+from schemas.geometry import Pose
+from schemas.grasp import Grasp
+from schemas.sensing import Intrinsics, PointCloud
 
 #: Most poses one request may score (about 0.1 to 1 s of work); larger sets are split by the caller.
 MAX_POSES_PER_REQUEST = 200_000
@@ -65,3 +68,73 @@ class QualityReply(Message):
     """(N, 2, n) the grasp point is a primary or secondary contact. Only with ``with_lines``."""
     normal: Array(np.float64, (None, 2, None, 2), finite=False) | None = None
     """(N, 2, n, 2) unit contact normals in image (x, y); NaN where none. Only with ``with_lines``."""
+
+
+# -- refine/grasp (chapter 6) ---------------------------------------------------------------------
+
+class CameraMask(Struct):
+    """A segmentation mask with the camera that saw it (the silhouette of path b1)."""
+
+    mask: Array(np.uint8, (None, None))
+    """(H, W) nonzero = object."""
+    intrinsics: Intrinsics
+    T_base_cam: Pose
+
+
+class RefineRequest(Message):
+    """Refine a grasp against the object and scene clouds (dissertation chapter 6)."""
+
+    schema_name = "hitl.RefineRequest"
+    schema_version = 1
+
+    grasp: Grasp | None = None
+    """The initial grasp in the base frame; None: refine the universal default top-down grasp
+    over the object (path b1 of Fig. 7.1)."""
+    object: PointCloud
+    """The object's fused cloud, base frame."""
+    scene: PointCloud | None = None
+    """The scene around it (table, neighbours), base frame."""
+    silhouette: CameraMask | None = None
+    """Use this mask as the object silhouette instead of projecting the cloud (Algorithm 6.1)."""
+
+
+class QualitySummary(Struct):
+    """The chapter-3 quality of one pose on its silhouette."""
+
+    score: float = Field(ge=0, le=1)
+    collision: bool
+    missing: bool
+    features: dict[str, float | None]
+    """D_t, R_r_deg, S_a_deg, S_f_px; None when not measurable."""
+
+
+class StagePose(Struct):
+    stage: str
+    """initial, direction, coarse, depth, finetune or final (eq. 6.2)."""
+    pose: Pose
+    seconds: float = Field(ge=0)
+
+
+class CollisionBox(Struct):
+    """One of the gripper's collision boxes (fingers, housing, forearm) at a pose, for drawing."""
+
+    name: str
+    corners_base: Array(np.float64, (8, 3))
+
+
+class RefineReply(Message):
+    schema_name = "hitl.RefineReply"
+    schema_version = 1
+
+    initial: Grasp
+    refined: Grasp
+    stages: list[StagePose]
+    quality_before: QualitySummary | None
+    quality_after: QualitySummary | None
+    warnings: list[str]
+    """low_quality, no_surface_data, collision, ... (services/refine/refinement/result.py)."""
+    collision_points: int = Field(ge=0)
+    """Cloud points left inside the refined pose's collision boxes."""
+    boxes_initial: list[CollisionBox]
+    boxes_refined: list[CollisionBox]
+    total_s: float = Field(ge=0)

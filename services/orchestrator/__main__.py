@@ -1,7 +1,8 @@
-"""python -m services.orchestrator: the HitL workflow of Fig. 7.1; so far it answers health only."""
+"""python -m services.orchestrator: the HitL workflow of Fig. 7.1 (orchestrator/task, confirm, cancel, events)."""
 import sys
 
 from services.common.main import service_main
+from services.orchestrator.wiring import build
 
 if __name__ == "__main__":
-    sys.exit(service_main("orchestrator", "The orchestrator service: the HitL workflow of Fig. 7.1; so far it answers health only."))
+    sys.exit(service_main("orchestrator", "The orchestrator: the HitL workflow of Fig. 7.1.", build=build))

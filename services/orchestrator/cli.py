@@ -3,6 +3,8 @@
     hitl router [--config FILE] [--listen EP ...] [--connect EP ...]   run a Zenoh router
     hitl services [--json]                                             live services, machine, version, uptime
     hitl call KEY --json '{...}' [--timeout S]                         one typed query, reply or error printed
+    hitl pick --at U,V | --object NAME [--yes] [--json]                the whole workflow (Fig. 7.1)
+    hitl status                                                        live services and the arm
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
 
@@ -24,7 +26,9 @@ import numpy as np
 import zenoh
 
 from schemas import codec, keys
+from schemas.driver import ArmState
 from schemas.errors import CallTimeout, DecodeError, HitlError, RemoteError, Unavailable
+from schemas.orchestrator import TaskRequest
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import ConfigError, add_zenoh_flags, zenoh_config
@@ -61,6 +65,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-arrays", action="store_true", help="print every array element")
     add_zenoh_flags(p)
 
+    p = sub.add_parser("pick", help="grasp an object through the whole workflow (Fig. 7.1)")
+    target = p.add_mutually_exclusive_group(required=True)
+    target.add_argument("--at", type=pixel, metavar="U,V", help="the object at this pixel of view pose 0's image")
+    target.add_argument("--object", metavar="NAME", help="a known object from the database")
+    p.add_argument("--yes", action="store_true", help="execute the refined grasp without asking")
+    p.add_argument("--assisted", action="store_true", help="go straight to the assisted velocity control")
+    p.add_argument("--json", action="store_true", help="machine-readable result")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
+    p = sub.add_parser("status", help="live services and what the arm is doing")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
     p = sub.add_parser("teleop", help="drive the assisted velocity control (sec. 7.2) from the keyboard")
     p.add_argument("--at", type=pixel, default=None, metavar="U,V",
                    help="start it on this pixel of view pose 0's image (else join a running session)")
@@ -69,6 +87,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("demo", help="start a router and every service, show them alive, stop them")
     p.add_argument("--keep", action="store_true", help="keep running until Ctrl-C")
+    p.add_argument("--seed", type=int, default=None, help="the random scene's seed (default: a new one)")
 
     args = parser.parse_args(argv)
     try:
@@ -78,12 +97,19 @@ def main(argv: list[str] | None = None) -> int:
             return list_services(args)
         if args.command == "call":
             return call_command(args)
+        if args.command == "pick":
+            from services.orchestrator.pick import run_pick
+            request = TaskRequest(pixel_uv=args.at, object_name=args.object, auto_confirm=args.yes, assisted=args.assisted)
+            with zenoh.open(zenoh_config(args)) as session:
+                return run_pick(session, keys.check_chunk(args.robot, "robot"), request, args.json)
+        if args.command == "status":
+            return status(args)
         if args.command == "teleop":
             from services.orchestrator.teleop import run_teleop
             with zenoh.open(zenoh_config(args)) as session:
                 return run_teleop(session, keys.check_chunk(args.robot, "robot"), args.at)
         from services.orchestrator.demo import run_demo  # the demo pulls in subprocess management
-        return run_demo(keep=args.keep)
+        return run_demo(keep=args.keep, seed=args.seed)
     except ConfigError as exc:
         print(f"hitl {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -157,6 +183,35 @@ def list_services(args: argparse.Namespace) -> int:
         print(f"{r['service']:<14} {r.get('machine', '-'):<20} {r.get('version', '-'):<9} "
               f"{r.get('pid', '-'):>7} {uptime:>10}  {r['status']}")
     return EXIT_OK
+
+
+def status(args: argparse.Namespace) -> int:
+    robot = keys.check_chunk(args.robot, "robot")
+    rc = list_services(args)
+    with zenoh.open(zenoh_config(args)) as session:
+        replies = list(session.liveliness().get(keys.alive_key(robot, "arm"), timeout=1.0))
+        if not replies:
+            print("arm: no driver running")
+            return rc
+        sub_state: list[ArmState] = []
+        got = threading.Event()
+
+        def on_state(sample: zenoh.Sample) -> None:
+            sub_state.append(codec.decode(sample.payload.to_bytes(), ArmState))
+            got.set()
+
+        subscriber = session.declare_subscriber(keys.ARM_STATE.key(robot), on_state)
+        got.wait(2.0)
+        subscriber.undeclare()
+    if not sub_state:
+        print("arm: driver alive but no state published")
+        return rc
+    s = sub_state[-1]
+    p = s.T_base_gripper.position_m
+    print(f"arm: {s.mode}{' (moving)' if s.moving else ''}, gripper at ({p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}) m, "
+          f"opening {s.gripper_width_m * 1000:.1f} mm{', holding something' if s.object_detected else ''}"
+          f"{', PROTECTIVE STOP' if s.protective_stop else ''}")
+    return rc
 
 
 def call_command(args: argparse.Namespace) -> int:

@@ -1,8 +1,12 @@
 """``make demo`` / ``hitl demo``: the main job on one machine.
 
-For now (before the grasping issues land) it starts a router inside this process, every service as
-its own process connected to it, waits until all of them hold their liveliness tokens, prints the
-``hitl services`` table and stops them again (``--keep``: until Ctrl-C).
+It starts a router inside this process and every service as its own process (the simulated world
+among them, as the camera and arm drivers), waits until all hold their liveliness tokens, lays out
+a random scene, picks one object end to end through the workflow of Fig. 7.1 and prints the
+result: the path taken, success, how much the object moved while the gripper closed, and the time
+of each stage. The user's click is simulated: the centre of the chosen object in view pose 0's
+image, taken from the simulator's ground truth (the only use of ground truth; no service sees it).
+``--keep`` leaves everything running afterwards, for ``hitl pick`` and ``hitl teleop``, until Ctrl-C.
 """
 from __future__ import annotations
 
@@ -13,9 +17,15 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from schemas import keys
+from schemas.driver import ArmState
+from schemas.motion import ViewRequest
+from schemas.orchestrator import TaskRequest
+from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
+from services.common.client import call
 from services.common.router import locators, open_router
 
 #: The processes the demo starts: ``python -m`` arguments, and the services each one holds.
@@ -27,6 +37,10 @@ DEMO_PROCESSES: dict[str, tuple[list[str], tuple[str, ...]]] = {
     "motion": (["services.motion"], ("motion",)),
     "orchestrator": (["services.orchestrator"], ("orchestrator",)),
 }
+
+#: What the random scene is drawn from: objects the autonomous paths handle (boxes, cups, bottles,
+#: a phone lying flat for path b1).
+DEMO_OBJECTS = ("box_small", "box_cube", "box_long", "mug", "cup", "bottle_small", "can", "cell_phone", "tennis_ball")
 
 #: How long the demo waits for every service to come alive (s).
 STARTUP_TIMEOUT_S = 30.0
@@ -52,10 +66,28 @@ def wait_alive(session: zenoh.Session, robot: str, names: set[str], timeout_s: f
     return names - alive
 
 
-def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT) -> int:
+def pick_in_random_scene(session: zenoh.Session, robot: str, seed: int) -> bool:
+    """A seeded random scene; the user clicks an object in view 0's image; the workflow picks it."""
+    rng = np.random.default_rng(seed)
+    objects = [str(name) for name in rng.choice(DEMO_OBJECTS, size=3, replace=False)]
+    call(session, keys.SIM_RESET.key(robot), SimReset(seed=seed, objects=objects), SimScene, 60)
+    call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
+    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
+    visible = [(int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects]
+    area, target = max(visible, key=lambda item: item[0])
+    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
+    pixel = (float(np.median(cols)), float(np.median(rows)))
+    print(f"scene (seed {seed}): {', '.join(objects)}; the user clicks the {target.name} at "
+          f"({pixel[0]:.0f}, {pixel[1]:.0f}) in view 0", flush=True)
+    from services.orchestrator.pick import run_pick
+    return run_pick(session, robot, TaskRequest(pixel_uv=pixel, auto_confirm=True), as_json=False) == 0
+
+
+def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | None = None) -> int:
     from services.orchestrator.cli import EXIT_OK, live_services
 
     LOG_DIR.mkdir(parents=True, exist_ok=True)
+    seed = int(np.random.default_rng().integers(0, 10_000)) if seed is None else seed
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
         print(f"router listening on {endpoint}; logs in {LOG_DIR}", flush=True)
@@ -75,13 +107,14 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT) -> int:
                 print(f"not alive after {STARTUP_TIMEOUT_S:g} s: {', '.join(sorted(missing))} (see their logs)")
                 return 1
             print(f"all {len(expected)} services alive in {len(procs)} processes")
+            ok = pick_in_random_scene(router, robot, seed)
             if keep:
                 stop = threading.Event()
                 for sig in (signal.SIGTERM, signal.SIGINT):
                     signal.signal(sig, lambda *_: stop.set())
                 print("running; Ctrl-C stops", flush=True)
                 stop.wait()
-            return EXIT_OK
+            return EXIT_OK if ok else 1
         finally:
             stop_processes(procs.values())
 

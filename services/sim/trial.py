@@ -95,7 +95,7 @@ def side_grasp(obj: ObjectState, height_m: float, approach_xy: tuple[float, floa
     return T
 
 
-def _card_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float, float]:
+def card_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float, float]:
     """(translation, rotation about vertical, tilt) of a card from its 4 corners before and after."""
     translation = float(np.linalg.norm(after.mean(0)[:2] - before.mean(0)[:2]))
     a, b = before[1] - before[0], after[1] - after[0]
@@ -144,7 +144,7 @@ def run_trial(world: SimWorld, T_base_gripper: np.ndarray | None = None, width_m
         world.run_until_idle(cfg.close_timeout_s)
         world.step(cfg.settle_after_close_s)
     closed = world.ground_truth()[obj_index]
-    translation, rotation, tilt = _card_motion(before.card_corners_base, closed.card_corners_base)
+    translation, rotation, tilt = card_motion(before.card_corners_base, closed.card_corners_base)
     width_closed = world.arm_state().gripper_width_m
     common = dict(object=before.name, class_name=before.class_name, seed=seed,
                   grasp_xyz_m=tuple(map(float, T_grasp[:3, 3])),

@@ -17,7 +17,12 @@ from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
 from schemas.motion import AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
-from schemas.quality import QualityReply, QualityRequest
+from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
+                                  WorkflowEvent)
+from schemas.quality import (CameraMask, CollisionBox, QualityReply, QualityRequest, QualitySummary, RefineReply,
+                             RefineRequest, StagePose)
+from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
+                            SegmentReply, SegmentRequest)
 from schemas.service import Health, HealthRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 
@@ -88,6 +93,38 @@ EXAMPLES = {
     "hitl.MotionStopReply": MotionStopReply(interrupted=["execute"]),
     "hitl.TeleopInput": TeleopInput(c1=1, c2=0, c3=-1),
     "hitl.AssistRequest": AssistRequest(frame=frame(), pixel_uv=(10.0, 20.0)),
+    "hitl.SegmentRequest": SegmentRequest(pixel_uv=(3.0, 4.0), frames=[frame()], n_frames=5, graspable=["cup"]),
+    "hitl.SegmentReply": SegmentReply(found=True, name="cup", votes={"cup": 420.0, "unknown": 100.0},
+                                      mask=RNG.integers(0, 2, (48, 64)).astype(bool), bbox_px=(1, 2, 30, 40), frame=frame()),
+    "hitl.SceneRequest": SceneRequest(views=[frame(), frame()], pixel_uv=(5.0, 6.0)),
+    "hitl.SceneReply": SceneReply(object=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(20, 3))),
+                                  scene=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(50, 3))),
+                                  point_base=(0.5, 0.0, 0.02), alignment_residual_m=0.001),
+    "hitl.LocateRequest": LocateRequest(name="mug", frames=[frame()], pixel_uv=(1.0, 1.0)),
+    "hitl.LocateReply": LocateReply(found=True, T_base_obj=pose(FRAME_BASE, "object"), fitness=0.9, rmse_m=0.002,
+                                    accepted=True, grasps=[Grasp(pose=pose(), width_m=0.05, score=0.9)]),
+    "hitl.DetectRequest": DetectRequest(frame=frame(), pixel_uv=(2.0, 3.0)),
+    "hitl.DetectReply": DetectReply(grasps=[Grasp(pose=pose(), width_m=0.05, score=0.9, category="top")], candidates=12),
+    "hitl.RefineRequest": RefineRequest(grasp=Grasp(pose=pose(), width_m=0.05, score=0.9),
+                                        object=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(20, 3))),
+                                        silhouette=CameraMask(mask=np.ones((48, 64), np.uint8),
+                                                              intrinsics=frame().intrinsics,
+                                                              T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))),
+    "hitl.RefineReply": RefineReply(
+        initial=Grasp(pose=pose(), width_m=0.085, score=0.2), refined=Grasp(pose=pose(), width_m=0.085, score=0.97),
+        stages=[StagePose(stage="depth", pose=pose(), seconds=0.01)],
+        quality_before=QualitySummary(score=0.2, collision=False, missing=False, features={"D_t": 0.5, "R_r_deg": None}),
+        quality_after=None, warnings=["low_quality"], collision_points=0,
+        boxes_initial=[CollisionBox(name="housing", corners_base=RNG.normal(size=(8, 3)))], boxes_refined=[], total_s=0.05),
+    "hitl.TaskRequest": TaskRequest(pixel_uv=(300.0, 200.0), auto_confirm=True),
+    "hitl.TaskReply": TaskReply(task_id=3, path="a", success=True, message="holding the object",
+                                stages=[StageTime(stage="scan", seconds=4.0)], name="mug"),
+    "hitl.ConfirmRequest": ConfirmRequest(task_id=3, accept=False),
+    "hitl.ConfirmReply": ConfirmReply(task_id=3),
+    "hitl.CancelRequest": CancelRequest(),
+    "hitl.CancelReply": CancelReply(cancelled=None),
+    "hitl.WorkflowEvent": WorkflowEvent(task_id=3, stage="segment", status="done", seconds=0.3, path="b1",
+                                        mask=np.zeros((48, 64), bool)),
     "hitl.AssistState": AssistState(active=True, mode="direction", note="go", last_switch="pre-grasp reached",
                                     approach="top-down", sphere_phi_theta_r=(3.1, 0.5, 0.1)),
 }
@@ -272,3 +309,10 @@ def test_teleop_inputs_are_minus_one_zero_or_one():
     env["body"]["c2"] = 2
     with pytest.raises(DecodeError, match="c2"):
         codec.decode(pack(env), TeleopInput)
+
+
+def test_a_task_names_exactly_one_target():
+    with pytest.raises(ValueError, match="exactly one"):
+        TaskRequest(pixel_uv=(1.0, 2.0), object_name="mug")
+    with pytest.raises(ValueError, match="exactly one"):
+        TaskRequest()

@@ -1,0 +1,112 @@
+"""The orchestrator: one grasping task through the workflow of Fig. 7.1, and its events."""
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from schemas.arrays import Array
+from schemas.base import Message
+from schemas.grasp import Grasp
+from schemas.motion import StageTime
+from schemas.quality import CollisionBox
+
+Path = Literal["a", "b1", "b2", "known", "none"]
+"""a: detected grasp refined; b1: default grasp refined on the silhouette; b2: assisted velocity
+control; known: a known object's stored grasp; none: the task ended before a path was taken."""
+
+
+class TaskRequest(Message):
+    """Grasp the object at a pixel of view pose 0's image, or a known object by name."""
+
+    schema_name = "hitl.TaskRequest"
+    schema_version = 1
+
+    pixel_uv: tuple[float, float] | None = Field(None, strict=False)
+    object_name: str | None = Field(None, max_length=64)
+    auto_confirm: bool = False
+    """Execute the refined grasp without asking (``hitl pick --yes``)."""
+    confirm_timeout_s: float = Field(120.0, gt=0, le=3600)
+    assisted: bool = False
+    """Go straight to the assisted velocity control (low autonomy mode)."""
+
+    @model_validator(mode="after")
+    def _one_target(self) -> "TaskRequest":
+        if (self.pixel_uv is None) == (self.object_name is None):
+            raise ValueError("give exactly one of pixel_uv and object_name")
+        return self
+
+
+class TaskReply(Message):
+    schema_name = "hitl.TaskReply"
+    schema_version = 1
+
+    task_id: int
+    path: Path
+    success: bool
+    """The gripper holds the object after the lift (paths a, b1, known); for b2, the assisted
+    control was started."""
+    message: str
+    stages: list[StageTime]
+    name: str | None = None
+    """The object's class or known name, when vision found it."""
+    initial: Grasp | None = None
+    refined: Grasp | None = None
+
+
+class ConfirmRequest(Message):
+    """The user's answer to a plan awaiting confirmation."""
+
+    schema_name = "hitl.ConfirmRequest"
+    schema_version = 1
+
+    task_id: int
+    accept: bool
+    """False vetoes the grasp; the task then switches to the assisted velocity control."""
+
+
+class ConfirmReply(Message):
+    schema_name = "hitl.ConfirmReply"
+    schema_version = 1
+
+    task_id: int
+
+
+class CancelRequest(Message):
+    """Stop the running task now (the arm brakes)."""
+
+    schema_name = "hitl.CancelRequest"
+    schema_version = 1
+
+
+class CancelReply(Message):
+    schema_name = "hitl.CancelReply"
+    schema_version = 1
+
+    cancelled: int | None
+    """The task that was running, if any."""
+
+
+class WorkflowEvent(Message):
+    """One stage of a task started, finished, failed, or awaits the user (``orchestrator/events``)."""
+
+    schema_name = "hitl.WorkflowEvent"
+    schema_version = 1
+
+    task_id: int
+    stage: str
+    """select, scan, detect, segment, fuse, locate, refine, confirm, execute, assist."""
+    status: Literal["started", "done", "failed", "skipped", "awaiting_confirm"]
+    seconds: float = Field(0.0, ge=0)
+    message: str = ""
+    path: Path = "none"
+    name: str | None = None
+    mask: Array(np.bool_, (None, None)) | None = None
+    """The object's mask in view 0's image, after segmentation (Fig. 7.2)."""
+    initial: Grasp | None = None
+    refined: Grasp | None = None
+    boxes_initial: list[CollisionBox] = Field(default_factory=list)
+    """Collision boxes of the initial grasp (drawn red in Fig. 7.3)."""
+    boxes_refined: list[CollisionBox] = Field(default_factory=list)
+    """... and of the refined one (green)."""

@@ -1,0 +1,46 @@
+"""The orchestrator service: ``orchestrator/task`` runs the workflow; ``confirm`` and ``cancel``
+are served on their own workers, so they reach a task while it runs."""
+from __future__ import annotations
+
+from schemas import keys
+from schemas.errors import Busy
+from schemas.orchestrator import CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest
+from services.common.service import Service
+from services.orchestrator.remote import Remote
+from services.orchestrator.workflow import Workflow
+
+
+class Orchestrator:
+    def __init__(self, service: Service) -> None:
+        self.service = service
+        self.workflow: Workflow | None = None
+        self._events = service.publisher(keys.ORCHESTRATOR_EVENTS)
+        service.query(keys.ORCHESTRATOR_TASK, self.task)
+        service.query(keys.ORCHESTRATOR_CONFIRM, self.confirm)
+        service.query(keys.ORCHESTRATOR_CANCEL, self.cancel)
+        service.after_start(self._connect)
+        service.before_close(self._disconnect)
+
+    def _connect(self, service: Service) -> None:
+        self.workflow = Workflow(Remote(service.session, service.config.robot), self._events.put)
+
+    def _disconnect(self, service: Service) -> None:
+        if self.workflow is not None:
+            self.workflow.cancel()
+            self.workflow.remote.close()
+
+    def task(self, request: TaskRequest) -> TaskReply:
+        if self.workflow.current is not None:
+            raise Busy(f"task {self.workflow.current.task_id} is running", task_id=self.workflow.current.task_id)
+        return self.workflow.run(request)
+
+    def confirm(self, request: ConfirmRequest) -> ConfirmReply:
+        self.workflow.confirm(request.task_id, request.accept)
+        return ConfirmReply(task_id=request.task_id)
+
+    def cancel(self, _: CancelRequest) -> CancelReply:
+        return CancelReply(cancelled=self.workflow.cancel())
+
+
+def build(service: Service) -> Orchestrator:
+    return Orchestrator(service)

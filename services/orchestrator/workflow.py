@@ -1,0 +1,281 @@
+"""The workflow of Fig. 7.1 as an explicit state machine.
+
+    select -> scan (two view poses) -> [known object: locate -> refine stored grasp]
+                                    -> detect -> grasp found?  yes: path a:  fuse -> refine(detected)
+                                                               no:  segment -> found? yes: path b1: fuse -> refine(default, silhouette)
+                                                                                      no:  path b2: assisted velocity control
+           -> confirm (the user sees initial and refined grasp with collision boxes; a veto goes to b2)
+           -> execute (pre-grasp, approach, close, lift)
+
+Every stage publishes ``started`` and ``done``/``failed`` events with its duration on
+``orchestrator/events``; the GUI draws what they carry (mask, grasps, collision boxes). A cancel,
+a veto, or a service that dies mid-stage ends the stage at once and leaves the arm stopped.
+"""
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Callable, Iterator
+
+import numpy as np
+
+from schemas import keys
+from schemas.driver import CaptureRequest
+from schemas.errors import BadRequest, HitlError, Stopped, Unavailable
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.grasp import Grasp
+from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
+from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent
+from schemas.quality import CameraMask, RefineReply, RefineRequest
+from schemas.sensing import RGBDFrame
+from schemas.vision import DetectRequest, LocateRequest, SceneRequest, SegmentReply, SegmentRequest, VOTING_FRAMES
+from services.orchestrator.remote import Remote
+
+
+class Stage(StrEnum):
+    SCAN = "scan"
+    LOCATE = "locate"
+    DETECT = "detect"
+    SEGMENT = "segment"
+    FUSE = "fuse"
+    REFINE = "refine"
+    CONFIRM = "confirm"
+    EXECUTE = "execute"
+    ASSIST = "assist"
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Longest each stage may take (s) [choice: a few times what it takes on 2 CPU cores]."""
+
+    view_s: float = 30.0
+    capture_s: float = 15.0
+    locate_s: float = 10.0
+    detect_s: float = 10.0
+    segment_s: float = 20.0
+    fuse_s: float = 10.0
+    refine_s: float = 10.0
+    execute_s: float = 90.0
+    assist_s: float = 10.0
+
+
+@dataclass
+class Task:
+    task_id: int
+    request: TaskRequest
+    cancel: threading.Event = field(default_factory=threading.Event)
+    answer: threading.Event = field(default_factory=threading.Event)
+    accepted: bool = False
+    stages: list[StageTime] = field(default_factory=list)
+    path: Path = "none"
+    name: str | None = None
+    initial: Grasp | None = None
+    refined: Grasp | None = None
+    failure: HitlError | None = None
+    """Set when a service the task needs dies: the running stage ends with it."""
+
+
+#: The services a task needs; the death of any of them ends the running task at once.
+REQUIRED_SERVICES = frozenset({"vision", "detect", "refine", "motion", "camera", "arm"})
+
+
+class Workflow:
+    """Runs one task at a time through Fig. 7.1."""
+
+    _ids = itertools.count(1)
+
+    def __init__(self, remote: Remote, publish: Callable[[WorkflowEvent], None], timeouts: Timeouts = Timeouts()) -> None:
+        self.remote = remote
+        self.publish = publish
+        self.timeouts = timeouts
+        self.current: Task | None = None
+        remote.on_lost(self._service_lost)
+
+    # -- plumbing ---------------------------------------------------------------------------
+    def _call(self, task: Task, spec, request, timeout_s: float):
+        try:
+            return self.remote.call(spec, request, timeout_s, task.cancel)
+        except Stopped:
+            raise task.failure or Stopped(f"cancelled during {spec.service}/{spec.name}") from None
+
+    def _service_lost(self, name: str) -> None:
+        """From a Zenoh thread: a service died. A task that needs it fails now, and the arm stops."""
+        task = self.current
+        if task is None or name not in REQUIRED_SERVICES or task.failure is not None:
+            return
+        task.failure = Unavailable(f"the {name} service died during the task", service=name)
+        self.publish(WorkflowEvent(task_id=task.task_id, stage="select", status="failed", path=task.path,
+                                   message=str(task.failure)))
+        task.cancel.set()
+        threading.Thread(target=self._stop_arm, daemon=True).start()
+
+    @contextmanager
+    def _stage(self, task: Task, stage: Stage, **shown) -> Iterator[dict]:
+        """Publishes started / done (with what the GUI shows, set in the yielded dict) / failed."""
+        self.publish(WorkflowEvent(task_id=task.task_id, stage=stage, status="started", path=task.path))
+        start = time.monotonic()
+        extra: dict = dict(shown)
+        try:
+            yield extra
+        except HitlError as exc:
+            seconds = time.monotonic() - start
+            task.stages.append(StageTime(stage=stage, seconds=seconds))
+            self.publish(WorkflowEvent(task_id=task.task_id, stage=stage, status="failed", seconds=seconds,
+                                       message=str(exc), path=task.path))
+            raise
+        seconds = time.monotonic() - start
+        task.stages.append(StageTime(stage=stage, seconds=seconds))
+        self.publish(WorkflowEvent(task_id=task.task_id, stage=stage, status="done", seconds=seconds,
+                                   path=task.path, name=task.name, **extra))
+
+    # -- the task ---------------------------------------------------------------------------
+    def run(self, request: TaskRequest) -> TaskReply:
+        task = Task(next(self._ids), request)
+        self.current = task
+        try:
+            message = self._run(task)
+            success = task.path == "b2" or message == "holding the object"
+        except HitlError as exc:
+            self._stop_arm()
+            success, message = False, str(exc)
+        finally:
+            self.current = None
+        return TaskReply(task_id=task.task_id, path=task.path, success=success, message=message, stages=task.stages,
+                         name=task.name, initial=task.initial, refined=task.refined)
+
+    def _run(self, task: Task) -> str:
+        request = task.request
+        views, burst = self._scan(task)
+        frame0 = burst[0]
+        if request.object_name is not None:
+            return self._known(task, views, burst)
+        pixel = request.pixel_uv
+        if request.assisted:
+            return self._assist(task, frame0, pixel, "low autonomy mode chosen")
+        with self._stage(task, Stage.DETECT) as shown:
+            detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=frame0, pixel_uv=pixel), self.timeouts.detect_s)
+            shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
+        mask = None
+        if detected.grasps:
+            task.path, initial = "a", detected.grasps[0]
+        else:
+            with self._stage(task, Stage.SEGMENT) as shown:
+                seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=burst),
+                                               self.timeouts.segment_s)
+                task.name = seg.name
+                shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
+            if not seg.found:
+                return self._assist(task, frame0, pixel, "no grasp detected and nothing segmented")
+            task.path, initial, mask = "b1", None, seg
+        with self._stage(task, Stage.FUSE) as shown:
+            scene = self._call(task, keys.VISION_SCENE,
+                               SceneRequest(views=views, pixel_uv=pixel, mask=None if mask is None else mask.mask),
+                               self.timeouts.fuse_s)
+            shown["message"] = f"object {len(scene.object.points_m)} points, scene {len(scene.scene.points_m)}"
+        silhouette = None
+        if mask is not None and mask.mask is not None and mask.frame is not None:
+            silhouette = CameraMask(mask=mask.mask.astype(np.uint8), intrinsics=mask.frame.intrinsics,
+                                    T_base_cam=mask.frame.T_base_cam)
+        return self._refine_confirm_execute(task, frame0, pixel, RefineRequest(
+            grasp=initial, object=scene.object, scene=scene.scene, silhouette=silhouette))
+
+    def _scan(self, task: Task) -> tuple[list[RGBDFrame], list[RGBDFrame]]:
+        """Both view poses; a burst at the first (for voting), one frame at the second (for fusion)."""
+        with self._stage(task, Stage.SCAN):
+            self._call(task, keys.MOTION_VIEW, ViewRequest(index=0), self.timeouts.view_s)
+            burst = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=VOTING_FRAMES),
+                               self.timeouts.capture_s).frames
+            self._call(task, keys.MOTION_VIEW, ViewRequest(index=1), self.timeouts.view_s)
+            second = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=1), self.timeouts.capture_s).frames
+        return [burst[0], second[0]], burst
+
+    def _known(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame]) -> str:
+        name = task.request.object_name
+        task.path, task.name = "known", name
+        with self._stage(task, Stage.LOCATE) as shown:
+            located = self._call(task, keys.VISION_LOCATE, LocateRequest(name=name, frames=burst), self.timeouts.locate_s)
+            shown["message"] = f"fitness {located.fitness:.2f}" + ("" if located.accepted else " (rejected)")
+        if not (located.found and located.accepted and located.grasps):
+            raise BadRequest(f"{name} was not found with confidence, or has no stored grasp", name=name)
+        origin = located.T_base_obj.matrix()[:3, 3]
+        pixel = project(burst[0], origin)
+        with self._stage(task, Stage.FUSE):
+            scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=views, pixel_uv=pixel), self.timeouts.fuse_s)
+        # The stored grasp is refined only to clear collisions (sec. 7.1).
+        return self._refine_confirm_execute(task, burst[0], pixel, RefineRequest(
+            grasp=located.grasps[0], object=scene.object, scene=scene.scene))
+
+    def _refine_confirm_execute(self, task: Task, frame0: RGBDFrame, pixel, request: RefineRequest) -> str:
+        with self._stage(task, Stage.REFINE) as shown:
+            refined: RefineReply = self._call(task, keys.REFINE_GRASP, request, self.timeouts.refine_s)
+            task.initial, task.refined = refined.initial, refined.refined
+            shown.update(initial=refined.initial, refined=refined.refined, boxes_initial=refined.boxes_initial,
+                         boxes_refined=refined.boxes_refined,
+                         message=", ".join(refined.warnings) or f"score {refined.refined.score:.2f}")
+        if not self._confirm(task, refined):
+            return self._assist(task, frame0, pixel, "the user vetoed the grasp")
+        with self._stage(task, Stage.EXECUTE) as shown:
+            done = self._call(task, keys.MOTION_EXECUTE, ExecuteRequest(grasp=refined.refined), self.timeouts.execute_s)
+            shown["message"] = "holding" if done.holding else "not holding"
+        return "holding the object" if done.holding else "the gripper closed on nothing"
+
+    def _confirm(self, task: Task, refined: RefineReply) -> bool:
+        if task.request.auto_confirm:
+            task.stages.append(StageTime(stage=Stage.CONFIRM, seconds=0.0))
+            return True
+        start = time.monotonic()
+        self.publish(WorkflowEvent(task_id=task.task_id, stage=Stage.CONFIRM, status="awaiting_confirm", path=task.path,
+                                   name=task.name, initial=refined.initial, refined=refined.refined,
+                                   boxes_initial=refined.boxes_initial, boxes_refined=refined.boxes_refined,
+                                   message="execute this grasp?"))
+        deadline = start + task.request.confirm_timeout_s
+        while not task.answer.wait(0.05):
+            if task.cancel.is_set():
+                raise Stopped("cancelled while waiting for confirmation")
+            if time.monotonic() > deadline:
+                raise Stopped(f"no confirmation within {task.request.confirm_timeout_s:g} s")
+        task.stages.append(StageTime(stage=Stage.CONFIRM, seconds=time.monotonic() - start))
+        self.publish(WorkflowEvent(task_id=task.task_id, stage=Stage.CONFIRM, status="done",
+                                   seconds=time.monotonic() - start, path=task.path,
+                                   message="accepted" if task.accepted else "vetoed"))
+        return task.accepted
+
+    def _assist(self, task: Task, frame0: RGBDFrame, pixel, why: str) -> str:
+        task.path = "b2"
+        with self._stage(task, Stage.ASSIST, message=why):
+            self._call(task, keys.MOTION_ASSIST, AssistRequest(frame=frame0, pixel_uv=pixel), self.timeouts.assist_s)
+        return f"assisted velocity control started ({why}): drive it with `hitl teleop`"
+
+    def _stop_arm(self) -> None:
+        try:
+            self.remote.call(keys.MOTION_STOP, MotionStopRequest(), 2.0, threading.Event())
+        except HitlError:
+            pass  # motion is gone: the driver stops the arm on the loss of its token
+
+    # -- the user's side --------------------------------------------------------------------
+    def confirm(self, task_id: int, accept: bool) -> None:
+        task = self.current
+        if task is None or task.task_id != task_id:
+            raise BadRequest(f"task {task_id} is not awaiting confirmation", task_id=task_id)
+        task.accepted = accept
+        task.answer.set()
+
+    def cancel(self) -> int | None:
+        task = self.current
+        if task is None:
+            return None
+        task.cancel.set()
+        self._stop_arm()
+        return task.task_id
+
+
+def project(frame: RGBDFrame, point_base: np.ndarray) -> tuple[float, float]:
+    """The pixel (u, v) at which ``frame`` sees a point given in B."""
+    T_cam_base = np.linalg.inv(frame.T_base_cam.matrix())
+    p = T_cam_base[:3, :3] @ point_base + T_cam_base[:3, 3]
+    k = frame.intrinsics
+    return float(k.fx_px * p[0] / p[2] + k.cx_px), float(k.fy_px * p[1] / p[2] + k.cy_px)
