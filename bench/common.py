@@ -16,6 +16,30 @@ from typing import Any
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 
+#: Thread-pool sizes that numpy, OpenBLAS, open3d and OpenMP read when they load.
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def one_thread_env() -> None:
+    """One thread per pool: call before numpy (or anything that loads it) is imported."""
+    for var in THREAD_ENV_VARS:
+        os.environ[var] = "1"
+
+
+def one_core() -> str:
+    """Pin this process to one CPU and cap every thread pool at one thread; says how."""
+    import cv2
+
+    cpu = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
+    cv2.setNumThreads(1)
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return f"cpu {cpu}, env thread limits"
+    threadpool_limits(1)
+    return f"cpu {cpu}, threadpoolctl"
+
 
 def row(name: str, value: float, unit: str, anchor: str = "", **extra: Any) -> dict[str, Any]:
     """One measured quantity. ``anchor`` names the reference number it should be read beside."""

@@ -10,10 +10,9 @@ Poses are drawn inside the object's bounding box, as the dissertation drew its c
 """
 from __future__ import annotations
 
-import os
+from bench.common import one_core, one_thread_env
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
-    os.environ[_var] = "1"  # before numpy loads its thread pools
+one_thread_env()  # before numpy loads its thread pools
 
 import math  # noqa: E402
 import time  # noqa: E402
@@ -34,19 +33,6 @@ SWEEP_R_PX = (40, 80, 120, 160, 200)
 SWEEP_N = (1, 5, 10, 20)
 SWEEP_POSES = 5_000
 SWEEP_REFERENCE = (40, 120, 200), (1, 10, 20), 100  # r values, n values, poses
-
-
-def one_core() -> str:
-    """Pin this process to one CPU and cap every thread pool at one thread."""
-    cpu = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {cpu})
-    cv2.setNumThreads(1)
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return f"cpu {cpu}, env thread limits"
-    threadpool_limits(1)
-    return f"cpu {cpu}, threadpoolctl"
 
 
 def spoon_silhouette() -> np.ndarray:
