@@ -1,11 +1,21 @@
 """The refine service's queries: the thin layer between Zenoh and the algorithm modules."""
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from schemas import keys
 from schemas.errors import BadRequest
-from schemas.quality import MAX_POSES_PER_REQUEST, QualityReply, QualityRequest
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.grasp import Grasp
+from schemas.quality import (MAX_POSES_PER_REQUEST, CollisionBox, QualityReply, QualityRequest, QualitySummary,
+                             RefineReply, RefineRequest, StagePose)
+from services.common.gripper import GRIPPER
 from services.common.service import Service
+from services.refine import refinement
 from services.refine.quality import QualityInputError, evaluate_batch
+from services.refine.refinement.finetune import QualityReport
 
 
 def quality(request: QualityRequest) -> QualityReply:
@@ -27,5 +37,58 @@ def quality(request: QualityRequest) -> QualityReply:
                         **(lines if request.with_lines else {}))
 
 
+def _summary(report: QualityReport | None) -> QualitySummary | None:
+    if report is None:
+        return None
+    features = {k: (float(v) if math.isfinite(v) else None) for k, v in report.features.items()}
+    return QualitySummary(score=float(report.score), collision=bool(report.collision), missing=bool(report.missing),
+                          features=features)
+
+
+def _boxes(T_base_gripper: np.ndarray) -> list[CollisionBox]:
+    R, p = T_base_gripper[:3, :3], T_base_gripper[:3, 3]
+    return [CollisionBox(name=name, corners_base=box.corners() @ R.T + p) for name, box in GRIPPER.collision_boxes().items()]
+
+
+def _grasp(T_base_gripper: np.ndarray, score: float, category: str | None) -> Grasp:
+    return Grasp(pose=Pose.from_matrix(T_base_gripper, FRAME_BASE, FRAME_GRIPPER), width_m=GRIPPER.stroke_m,
+                 score=min(1.0, max(0.0, score)), category=category)
+
+
+def grasp(request: RefineRequest) -> RefineReply:
+    """``refine/grasp``: the chapter-6 refinement of the request's grasp (or the default top-down one)."""
+    for name, cloud in (("object", request.object), ("scene", request.scene)):
+        if cloud is not None and cloud.frame != FRAME_BASE:
+            raise BadRequest(f"the {name} cloud must be in the {FRAME_BASE!r} frame, got {cloud.frame!r}", field=f"{name}.frame")
+    if request.grasp is not None and request.grasp.pose.parent != FRAME_BASE:
+        raise BadRequest(f"the grasp must be in the {FRAME_BASE!r} frame", field="grasp.pose.parent")
+    mask = None
+    if request.silhouette is not None:
+        s = request.silhouette
+        mask = refinement.CameraMask(mask=s.mask, K=s.intrinsics.matrix(), T_base_cam=s.T_base_cam.matrix())
+    obj = request.object.points_m.astype(np.float64)
+    scene = None if request.scene is None else request.scene.points_m.astype(np.float64)
+    try:
+        T_initial = (request.grasp.pose.matrix() if request.grasp is not None
+                     else refinement.default_top_down_grasp(obj, silhouette=mask))
+        result = refinement.refine_grasp(T_initial, obj, scene, mask)
+    except refinement.RefinementInputError as exc:
+        raise BadRequest(str(exc), field=exc.field) from None
+    category = request.grasp.category if request.grasp is not None else "top-down (default)"
+    initial_score = request.grasp.score if request.grasp is not None else 0.0
+    after = _summary(result.quality_after)
+    stage_s = result.timings_s
+    return RefineReply(
+        initial=_grasp(T_initial, initial_score, category),
+        refined=_grasp(result.T_base_refined, after.score if after else 0.0, category),
+        stages=[StagePose(stage=name, pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), seconds=stage_s.get(name, 0.0))
+                for name, T in result.stage_poses.items()],
+        quality_before=_summary(result.quality_before), quality_after=after,
+        warnings=[str(w) for w in result.warnings], collision_points=result.collision_points,
+        boxes_initial=_boxes(T_initial), boxes_refined=_boxes(result.T_base_refined),
+        total_s=stage_s.get("total", 0.0))
+
+
 def build(service: Service) -> None:
     service.query(keys.QUALITY, quality)
+    service.query(keys.REFINE_GRASP, grasp)

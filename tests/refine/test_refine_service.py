@@ -1,0 +1,64 @@
+"""The ``refine/grasp`` query over a real router: a refined grasp with its stages, or a typed error."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from schemas import keys
+from schemas.errors import ErrorCode, RemoteError
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.grasp import Grasp
+from schemas.quality import RefineReply, RefineRequest
+from schemas.sensing import PointCloud
+from services.common.client import call
+from services.common.config import ServiceConfig, client_of
+from services.common.service import Service
+from services.refine.refinement import synthetic
+from services.refine.wiring import build
+
+KEY = keys.REFINE_GRASP.key("demo")
+
+
+@pytest.fixture
+def refine(router):
+    service = Service("refine", ServiceConfig(), client_of(router))
+    build(service)
+    with service:
+        yield service
+
+
+def clouds():
+    obj, scene = synthetic.box_on_table(seed=3, size_m=(0.06, 0.05, 0.05))
+    return PointCloud(frame=FRAME_BASE, points_m=obj), PointCloud(frame=FRAME_BASE, points_m=scene)
+
+
+def test_an_off_centre_shallow_grasp_is_refined(refine, session):
+    obj, scene = clouds()
+    T = synthetic.top_down((0.515, 0.0, 0.05 + 0.03))  # off centre along x and too shallow
+    initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
+    reply = call(session, KEY, RefineRequest(grasp=initial, object=obj, scene=scene), RefineReply, 30)
+    assert [s.stage for s in reply.stages] == ["initial", "direction", "coarse", "depth", "finetune", "final"]
+    refined = np.array(reply.refined.pose.position_m)
+    assert abs(refined[0] - 0.5) < abs(0.515 - 0.5)  # moved towards the centre
+    assert refined[2] < 0.08  # deeper
+    assert reply.quality_after is not None and reply.quality_after.score >= 0.9
+    assert len(reply.boxes_refined) == 4 and reply.boxes_refined[0].corners_base.shape == (8, 3)
+
+
+def test_no_grasp_refines_the_default_top_down_one(refine, session):
+    obj, scene = clouds()
+    reply = call(session, KEY, RefineRequest(object=obj, scene=scene), RefineReply, 30)
+    approach = reply.refined.pose.matrix()[:3, 2]
+    assert approach[2] < -0.9  # top-down
+    assert reply.initial.category == "top-down (default)"
+
+
+def test_bad_clouds_get_bad_request(refine, session):
+    obj, scene = clouds()
+    with pytest.raises(RemoteError) as err:
+        call(session, KEY, RefineRequest(object=PointCloud(frame=FRAME_BASE, points_m=np.zeros((3, 3))), scene=scene),
+             RefineReply, 30)
+    assert err.value.code == ErrorCode.BAD_REQUEST
+    with pytest.raises(RemoteError) as err:
+        call(session, KEY, RefineRequest(object=PointCloud(frame="camera_optical", points_m=obj.points_m)), RefineReply, 30)
+    assert err.value.code == ErrorCode.BAD_REQUEST and "base" in err.value.message
