@@ -5,6 +5,7 @@
     hitl call KEY --json '{...}' [--timeout S]                         one typed query, reply or error printed
     hitl pick --at U,V | --object NAME [--yes] [--json]                the whole workflow (Fig. 7.1)
     hitl status                                                        live services and the arm
+    hitl snapshot --out view0.png                                      the image that pick pixels refer to
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
 
@@ -26,7 +27,8 @@ import numpy as np
 import zenoh
 
 from schemas import codec, keys
-from schemas.driver import ArmState
+from schemas.driver import ArmState, CaptureRequest, RGBDBurst
+from schemas.motion import ViewRequest
 from schemas.errors import CallTimeout, DecodeError, HitlError, RemoteError, Unavailable
 from schemas.orchestrator import TaskRequest
 from schemas.service import Health, HealthRequest
@@ -75,6 +77,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
 
+    p = sub.add_parser("snapshot", help="move to a view pose and save the hand camera's image (to choose --at U,V)")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--view", type=int, default=0, help="view pose index (pick pixels refer to view 0)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
     p = sub.add_parser("status", help="live services and what the arm is doing")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
@@ -104,6 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                 return run_pick(session, keys.check_chunk(args.robot, "robot"), request, args.json)
         if args.command == "status":
             return status(args)
+        if args.command == "snapshot":
+            return snapshot(args)
         if args.command == "teleop":
             from services.orchestrator.teleop import run_teleop
             with zenoh.open(zenoh_config(args)) as session:
@@ -171,7 +181,7 @@ def live_services(session: zenoh.Session, robot: str) -> list[dict[str, Any]]:
 def list_services(args: argparse.Namespace) -> int:
     with zenoh.open(zenoh_config(args)) as session:
         rows = live_services(session, keys.check_chunk(args.robot, "robot"))
-    if args.json:
+    if getattr(args, "json", False):
         print(json.dumps(rows, indent=2))
         return EXIT_OK
     if not rows:
@@ -182,6 +192,20 @@ def list_services(args: argparse.Namespace) -> int:
         uptime = f"{r['uptime_s']:.1f} s" if "uptime_s" in r else "-"
         print(f"{r['service']:<14} {r.get('machine', '-'):<20} {r.get('version', '-'):<9} "
               f"{r.get('pid', '-'):>7} {uptime:>10}  {r['status']}")
+    return EXIT_OK
+
+
+def snapshot(args: argparse.Namespace) -> int:
+    import cv2
+
+    robot = keys.check_chunk(args.robot, "robot")
+    with zenoh.open(zenoh_config(args)) as session:
+        call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=args.view), ArmState, 60)
+        frame = call(session, keys.camera_capture().key(robot), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
+    if not cv2.imwrite(str(args.out), cv2.cvtColor(frame.color_rgb, cv2.COLOR_RGB2BGR)):
+        print(f"hitl snapshot: cannot write {args.out}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"view {args.view}: {frame.intrinsics.width_px}x{frame.intrinsics.height_px} image -> {args.out}")
     return EXIT_OK
 
 
