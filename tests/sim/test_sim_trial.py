@@ -9,7 +9,7 @@ import pytest
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.__main__ import main
-from services.sim.trial import (TrialConfig, _card_motion, run_trial, side_grasp, top_down_grasp,
+from services.sim.trial import (TrialConfig, card_motion, run_trial, side_grasp, top_down_grasp,
                                 trial_on_object)
 from services.sim.world import CommandError, SimWorld
 
@@ -26,12 +26,12 @@ def _shifted(T: np.ndarray, dx_G: float = 0.0, dy_G: float = 0.0, dz_G: float = 
     return out
 
 
-def test_card_motion_measures_translation_rotation_tilt():
+def testcard_motion_measures_translation_rotation_tilt():
     card = np.array([[0, 0, 0], [0.1, 0, 0], [0.1, 0.05, 0], [0, 0.05, 0]], float)
     c, s = np.cos(0.1), np.sin(0.1)
     moved = card @ np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) + [0.003, -0.004, 0]
     moved[2, 2] = 0.006
-    translation, rotation, tilt = _card_motion(card, moved)
+    translation, rotation, tilt = card_motion(card, moved)
     center_shift = moved.mean(0)[:2] - card.mean(0)[:2]
     assert translation == pytest.approx(np.linalg.norm(center_shift))
     assert rotation == pytest.approx(0.1)
