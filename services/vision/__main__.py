@@ -1,7 +1,172 @@
-"""python -m services.vision: segmentation, known-object pose and two-view fusion (ch. 4); so far it answers health only."""
-import sys
+"""``python -m services.vision``: the vision service (ch. 4), or offline commands on a recording.
 
-from services.common.main import service_main
+    python -m services.vision [service flags]        the service (vision/segment, vision/scene, ...)
+    python -m services.vision segment --replay FOLDER --at U,V [--frame N] [--out mask.png] [--json]
+
+``segment`` runs the segmentation, the graspable-object list and the user-point filter on a burst
+of recorded frames (frame N and the next ones, 5 by default) and votes over them (sec. 4.2). It
+prints the voted name, the votes, the mask's frame, area and bounding box, and writes the mask
+(8-bit PNG, 255 on the object) with ``--out``. The recording format is in ``replay.py``.
+
+Exit codes of ``segment``: 0 (a result, "unknown" included: then no mask is written), 2 (bad
+arguments or recording).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import cv2
+import numpy as np
+
+from services.vision.replay import RecordingError, Replay
+from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
+from services.vision.selection import DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, VOTING_FRAMES, select_and_vote
+
+PROG = "python -m services.vision"
+#: Offline commands; anything else on the command line is the service's flags.
+SUBCOMMANDS = ("segment",)
+
+
+class _UsageError(ValueError):
+    """An argument that only the recording shows to be wrong (a pixel off the image, ...)."""
+
+
+def _pixel(text: str) -> tuple[int, int]:
+    try:
+        u, v = (int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected U,V as two integers (column,row), got {text!r}") from None
+    return u, v
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
+def _radius(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not np.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a number of pixels >= 0, got {text!r}")
+    return value
+
+
+def add_segment_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("segment", help="segment the object at a pixel of a recording, voted over a burst (sec. 4.2)",
+                       description="Segment the object at pixel U,V of a recorded burst and vote over the burst "
+                                   "(sec. 4.2: 100 base votes times confidence per frame; a frame with no object "
+                                   "near the pixel votes 'unknown').")
+    p.add_argument("--replay", type=Path, required=True, metavar="FOLDER", help="a recording folder (see replay.py)")
+    p.add_argument("--at", required=True, type=_pixel, metavar="U,V", help="the selected pixel: column,row")
+    p.add_argument("--frame", type=int, default=None, metavar="N",
+                   help="first frame of the burst: the NNNNNN of its file names (default: the first)")
+    p.add_argument("--burst", type=_positive_int, default=VOTING_FRAMES, metavar="K",
+                   help=f"frames voted over (default {VOTING_FRAMES}, sec. 4.2); fewer if the recording ends first")
+    p.add_argument("--out", type=Path, default=None, metavar="MASK.png", help="write the voted mask here")
+    p.add_argument("--radius-px", type=_radius, default=USER_POINT_RADIUS_PX, metavar="R",
+                   help=f"user-point radius in pixels (default {USER_POINT_RADIUS_PX:g}, sec. 4.2)")
+    p.add_argument("--graspable", default=",".join(DEFAULT_GRASPABLE), metavar="A,B,...",
+                   help="graspable class names (default: every class of the model-free backend)")
+    p.add_argument("--backend", default=DEFAULT_BACKEND, choices=sorted(BACKENDS), help="segmentation backend")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_segment)
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    replay = Replay(args.replay)
+    frames = replay.burst(args.frame, args.burst)
+    first = replay.numbers[0] if args.frame is None else args.frame
+    numbers = replay.numbers[replay.numbers.index(first):][:len(frames)]
+    k = replay.intrinsics
+    u, v = args.at
+    if not (0 <= u < k.width_px and 0 <= v < k.height_px):
+        raise _UsageError(f"--at {u},{v} lies outside the {k.width_px}x{k.height_px} image")
+    graspable = [name.strip() for name in args.graspable.split(",") if name.strip()]
+    if not graspable:
+        raise _UsageError("--graspable names no class")
+    segmenter = make_segmenter(args.backend)
+    unknown = sorted(set(graspable) - set(segmenter.classes))
+    if unknown:
+        raise _UsageError(f"--graspable: {', '.join(unknown)} not among the {args.backend} backend's classes "
+                          f"({', '.join(segmenter.classes)})")
+    if len(frames) < args.burst:
+        print(f"note: the recording has {len(frames)} frame(s) from {first:06d} on; voting over those",
+              file=sys.stderr)
+    result = select_and_vote([segmenter.segment(f) for f in frames], (u, v), graspable, args.radius_px)
+
+    mask_frame = numbers[result.frame_index] if result.frame_index is not None else None
+    area = int(np.count_nonzero(result.mask)) if result.mask is not None else 0
+    bbox = list(result.instance.bbox_px) if result.instance is not None else None
+    written = None
+    if args.out is not None and result.mask is not None:
+        if not cv2.imwrite(str(args.out), result.mask.astype(np.uint8) * 255):
+            raise _UsageError(f"--out {args.out}: could not be written")
+        written = str(args.out)
+    if args.json:
+        print(json.dumps({
+            "name": result.class_name, "found": result.found, "votes": result.votes,
+            "total_votes": result.total_votes, "frames": numbers, "pixel_uv": [u, v],
+            "mask_frame": mask_frame, "mask_area_px": area, "bbox_px": bbox,
+            "confidence": result.instance.confidence if result.instance is not None else None,
+            "mask_path": written}, indent=2))
+        return 0
+    votes = ", ".join(f"{name} {n:.1f}" for name, n in sorted(result.votes.items(), key=lambda kv: -kv[1]))
+    print(f"{result.class_name}: {result.votes.get(result.class_name, 0):.1f}/{result.total_votes:.0f} votes "
+          f"over frames {numbers[0]:06d}..{numbers[-1]:06d}")
+    print(f"  votes: {votes}")
+    if result.mask is not None:
+        print(f"  mask: frame {mask_frame:06d}, {area} px, bbox (u0, v0, u1, v1) = {tuple(bbox)}")
+    else:
+        print(f"  no object within {args.radius_px:g} px of ({u}, {v}) in any frame: no mask")
+    if written:
+        print(f"-> {written}")
+    elif args.out is not None:
+        print(f"  (no mask, so nothing was written to {args.out})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description="Offline commands of the vision service (ch. 4) on a "
+                                     "recording.", epilog=f"Without a COMMAND, {PROG} runs the service; "
+                                     f"'{PROG} --connect ENDPOINT' and its other flags as for every service.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    add_segment_parser(sub)
+    return parser
+
+
+def serve(argv: Sequence[str]) -> int:
+    """The vision service, started with its flags (no subcommand), as deploy/ and the tests do."""
+    from services.common.main import service_main
+    from services.vision.wiring import VisionConfig, build
+
+    return service_main("vision", "The vision service: segmentation, known-object pose and two-view fusion (ch. 4).",
+                        config_type=VisionConfig, build=build, argv=list(argv))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] not in SUBCOMMANDS + ("-h", "--help"):
+        return serve(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (RecordingError, _UsageError) as exc:
+        print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
 
 if __name__ == "__main__":
-    sys.exit(service_main("vision", "The vision service: segmentation, known-object pose and two-view fusion (ch. 4); so far it answers health only."))
+    sys.exit(main())

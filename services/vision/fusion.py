@@ -1,0 +1,276 @@
+"""Two-view fusion of hand-camera clouds in the base frame B, for unknown objects (dissertation sec. 4.3).
+
+"The 3D geometry information is retrieved for unknown objects by combining the point clouds from
+the robot hand camera in different view directions ... the camera's pose in the robot base frame
+should also be calculated so that the received point cloud can be transformed into the robot base
+frame for point cloud combination" (sec. 4.3, Fig. 4.9). Per view (usually the two predefined view
+poses of sec. 8.3.1):
+
+  1. deproject the depth image and move it into B with the frame's ``T_base_cam``;
+  2. keep the points within :data:`CROP_RADIUS_M` of the selected point (in B);
+  3. voxel-downsample (:data:`VOXEL_M`), drop statistical outliers (the flying pixels at depth
+     edges), estimate normals turned towards that view's camera (open3d).
+
+Then, when ``align`` is on, every further view is registered to the first by point-to-plane ICP
+(coarse to fine, :data:`ALIGN_DISTANCES_M`), only along the directions the surfaces pin down
+(:func:`_icp_observable`): "the accuracy ... mainly depends on the accuracy of
+the camera sensors and the camera-robot calibration" (sec. 4.3), and ICP takes out the few mm a
+calibration or the arm's kinematics leave. The residual is measured before and after, as the
+median point-to-plane distance of a view's points to the first view's surface where they overlap.
+A correction larger than :data:`MAX_CORRECTION_M` / :data:`MAX_CORRECTION_DEG`, or one that does
+not lower the residual by :data:`ALIGN_MIN_GAIN_M`, is refused (ICP slid along the table or round a
+cylinder) and the camera poses are kept.
+
+The result is the scene cloud in B (object and its surroundings: what the grasp detector and the
+refinement's collision checks need) and, when per-view object masks are given, the object's own
+points. Bad input raises :class:`FusionError`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from services.vision.frames import RGBD
+
+CROP_RADIUS_M = 0.15
+"""[choice] Radius of the crop around the selected point. Sec. 4.3 keeps "the point cloud around the
+user-selected point and within the gripper's grasp region"; which region is the detector's to say,
+so the fused scene must hold every surface the gripper can meet: the pre-grasp distance of sec. 7.2
+(0.1 m) plus half the 2F-85 stroke (0.0425 m), rounded up. Objects up to 30 cm across fit."""
+
+VOXEL_M = 0.002
+"""[choice] Voxel of the fused cloud: the point spacing the refinement's bins assume (2 to 3 mm,
+services/refine/refinement/params.py), about the D435's depth noise at 0.5 m."""
+
+OUTLIER_NEIGHBOURS = 20
+OUTLIER_STD_RATIO = 2.0
+"""Statistical outlier removal: a point whose mean distance to its 20 neighbours is more than 2
+standard deviations above the average is dropped (open3d's documented example values)."""
+
+NORMAL_RADIUS_VOXELS = 4
+"""[choice] Normal estimation radius in voxels: each normal fits a plane to about 10 to 30 points."""
+
+NORMAL_MAX_NEIGHBOURS = 30
+
+ALIGN_DISTANCES_M = (0.02, 0.008, 0.004)
+"""[choice] Correspondence distances of the coarse-to-fine ICP between views: the first takes in a
+camera pose off by up to 2 cm (a 1 deg calibration error moves a point 0.5 m away by 9 mm), the
+last only the depth noise (about 3 sigma at 0.5 m). Each stage runs on the clouds thinned to half
+its distance (10, 4, 2 mm voxels): the wide stages need no fine points, and cost 8 times less."""
+
+ALIGN_MIN_GAIN_M = 0.001
+"""[choice] A correction is applied only when it lowers the residual by at least 1 mm. Below that the
+views already agree to the depth noise, and ICP only slides along the directions the scene does not
+pin down: measured on a mug on the table (a cylinder on a plane), 26 mm of slide at no gain."""
+
+ICP_ITERATIONS = 30
+"""Iteration cap per stage (open3d's default)."""
+
+ICP_CONVERGED_M = 1e-4
+"""A stage stops when its step moves the points by less than 0.1 mm, a tenth of the depth noise."""
+
+DEGENERATE_EIGEN_RATIO = 0.01
+"""[choice] An ICP direction whose eigenvalue is under 1 % of the largest is left alone: the
+surfaces hardly pin it down, so an update there fits the noise, not the views. A plane leaves
+three directions at 0; measured on a mug on the table (tests/vision/test_fusion.py), the turn about
+the mug's axis had 0.002 to 0.003 of the largest, the next direction 0.045 or more."""
+
+MAX_CORRECTION_M = 0.03
+MAX_CORRECTION_DEG = 5.0
+"""[choice] Largest view correction accepted: beyond what a calibrated arm is off by, a larger one
+means ICP slid along a plane or onto another object."""
+
+MIN_VIEW_POINTS = 100
+"""A view with fewer points than this in the crop is refused: it holds no surface worth fusing."""
+
+
+class FusionError(ValueError):
+    """Bad input to the fusion: no frames, a frame without camera pose, an empty crop, bad masks."""
+
+
+@dataclass(frozen=True)
+class ViewAlignment:
+    """How one view was registered to the first (identity and zeros for the first itself)."""
+
+    correction: np.ndarray      # (4, 4) T applied in B: T_base_cam_corrected = correction @ T_base_cam
+    applied: bool               # False when refused (or align off); correction is then the identity
+    residual_before_m: float    # median point-to-plane distance to the first view where they overlap
+    residual_after_m: float
+    overlap: float              # fraction of the view's points within ALIGN_DISTANCES_M[0] of the first view
+
+
+@dataclass(frozen=True)
+class FusedCloud:
+    """The fused cloud in the base frame B."""
+
+    points_base: np.ndarray                 # (N, 3)
+    normals_base: np.ndarray                # (N, 3), unit, towards the camera that saw each point
+    colors_rgb: np.ndarray                  # (N, 3) uint8
+    object_points_base: np.ndarray | None   # (M, 3) points inside the object masks, when given
+    T_base_cam: list[np.ndarray]            # per view, after the correction
+    alignments: list[ViewAlignment]         # per view
+
+    @property
+    def residual_m(self) -> float:
+        """The largest remaining residual between a view and the first."""
+        return max((a.residual_after_m for a in self.alignments[1:]), default=0.0)
+
+
+def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
+               masks: Sequence[np.ndarray | None] | None = None, crop_radius_m: float = CROP_RADIUS_M,
+               voxel_m: float = VOXEL_M, align: bool = True) -> FusedCloud:
+    """Fuse the views' clouds around ``center_base`` (the selected point in B, metres).
+
+    ``masks``: per frame an (H, W) object mask or None; the object's points are returned apart too.
+    """
+    frames = list(frames)
+    if not frames:
+        raise FusionError("fusion needs at least one frame")
+    center = np.asarray(center_base, dtype=np.float64)
+    if center.shape != (3,) or not np.isfinite(center).all():
+        raise FusionError(f"center_base must be 3 finite numbers (metres in B), got {center_base!r}")
+    if not (np.isfinite(crop_radius_m) and crop_radius_m > 0 and np.isfinite(voxel_m) and 0 < voxel_m < crop_radius_m):
+        raise FusionError(f"need 0 < voxel_m < crop_radius_m, got voxel {voxel_m!r}, radius {crop_radius_m!r}")
+    if masks is None:
+        masks = [None] * len(frames)
+    masks = list(masks)
+    if len(masks) != len(frames):
+        raise FusionError(f"{len(masks)} masks for {len(frames)} frames")
+
+    views, objects = [], []
+    for i, (frame, mask) in enumerate(zip(frames, masks)):
+        if frame.T_base_cam is None:
+            raise FusionError(f"frame {i} has no camera pose (T_base_cam): its points cannot be placed in B")
+        views.append(_view_cloud(frame, center, crop_radius_m, voxel_m, i))
+        objects.append(_object_points(frame, mask, center, crop_radius_m, i) if mask is not None else None)
+
+    T_base_cam = [np.asarray(frames[0].T_base_cam, dtype=np.float64)]
+    alignments = [ViewAlignment(np.eye(4), False, 0.0, 0.0, 1.0)]
+    for frame, view in zip(frames[1:], views[1:]):
+        alignment = _align(view, views[0], center, crop_radius_m) if align else _unaligned(view, views[0])
+        view.transform(alignment.correction)
+        alignments.append(alignment)
+        T_base_cam.append(alignment.correction @ frame.T_base_cam)
+
+    merged = o3d.geometry.PointCloud()
+    for view in views:
+        merged += view
+    merged = merged.voxel_down_sample(voxel_m)
+    merged.normalize_normals()
+    object_points = None
+    if any(o is not None for o in objects):
+        parts = [o @ a.correction[:3, :3].T + a.correction[:3, 3] for o, a in zip(objects, alignments) if o is not None]
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts))).voxel_down_sample(voxel_m)
+        if len(pc.points) > OUTLIER_NEIGHBOURS:
+            pc, _ = pc.remove_statistical_outlier(OUTLIER_NEIGHBOURS, OUTLIER_STD_RATIO)
+        object_points = np.asarray(pc.points)
+    return FusedCloud(points_base=np.asarray(merged.points), normals_base=np.asarray(merged.normals),
+                      colors_rgb=np.round(np.asarray(merged.colors) * 255).astype(np.uint8),
+                      object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments)
+
+
+def _view_cloud(frame: RGBD, center: np.ndarray, radius: float, voxel_m: float, index: int) -> o3d.geometry.PointCloud:
+    """One view's crop in B: voxelized, outliers dropped, normals towards its camera."""
+    valid = frame.depth_m > 0
+    points = frame.points_base(valid)
+    keep = np.linalg.norm(points - center, axis=1) <= radius
+    if keep.sum() < MIN_VIEW_POINTS:
+        raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {radius} m of the selected point "
+                          f"{np.round(center, 3).tolist()} (at least {MIN_VIEW_POINTS}); does the camera see it?")
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[keep]))
+    pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[valid][keep] / 255.0)
+    pc = pc.voxel_down_sample(voxel_m)
+    pc, _ = pc.remove_statistical_outlier(OUTLIER_NEIGHBOURS, OUTLIER_STD_RATIO)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(NORMAL_RADIUS_VOXELS * voxel_m, NORMAL_MAX_NEIGHBOURS))
+    pc.orient_normals_towards_camera_location(frame.T_base_cam[:3, 3])
+    return pc
+
+
+def _object_points(frame: RGBD, mask: np.ndarray, center: np.ndarray, radius: float, index: int) -> np.ndarray:
+    mask = np.asarray(mask)
+    if mask.shape != frame.shape:
+        raise FusionError(f"mask {index} is {mask.shape}, its frame {frame.shape}")
+    points = frame.points_base(mask)
+    return points[np.linalg.norm(points - center, axis=1) <= radius]
+
+
+def _align(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, center: np.ndarray,
+           radius: float) -> ViewAlignment:
+    """Degeneracy-aware point-to-plane ICP of ``view`` onto ``first``, coarse to fine; refused when
+    implausible or of no gain (see the module docstring)."""
+    before, overlap_before = residual(view, first, np.eye(4))
+    T = np.eye(4)
+    for distance in ALIGN_DISTANCES_M:
+        source, target = _thinned(view, distance / 2), _thinned(first, distance / 2)
+        T = _icp_observable(np.asarray(source.points), np.asarray(target.points), np.asarray(target.normals),
+                            T, distance, center, radius)
+    after, overlap = residual(view, first, T)
+    angle_deg = np.degrees(Rotation.from_matrix(T[:3, :3]).magnitude())
+    plausible = np.linalg.norm(T[:3, 3]) <= MAX_CORRECTION_M and angle_deg <= MAX_CORRECTION_DEG
+    if not plausible or after > before - ALIGN_MIN_GAIN_M:
+        return ViewAlignment(np.eye(4), False, before, before, overlap_before)
+    return ViewAlignment(T, True, before, after, overlap)
+
+
+def _icp_observable(source: np.ndarray, target: np.ndarray, normals: np.ndarray, T: np.ndarray, distance: float,
+                    center: np.ndarray, radius: float) -> np.ndarray:
+    """Point-to-plane ICP (Gauss-Newton, small-angle steps) that moves only along the directions
+    the surfaces pin down.
+
+    open3d's ICP solves every direction, and where the scene is symmetric (a cylinder on a plane)
+    the solution slides freely: measured 27 deg round a mug's axis with the residual unchanged.
+    Here each step solves the 6 x 6 normal equations in their eigenbasis and leaves out directions
+    whose eigenvalue is below DEGENERATE_EIGEN_RATIO of the largest (Zhang et al., "On degeneracy
+    of optimization-based state estimation problems", ICRA 2016): there the camera pose, the prior,
+    stands. Rotations are taken about the crop centre and scaled by the crop radius, so a unit of
+    rotation moves the points as far as a unit of translation and the eigenvalues compare."""
+    tree = cKDTree(target)
+    for _ in range(ICP_ITERATIONS):
+        moved = source @ T[:3, :3].T + T[:3, 3]
+        d, index = tree.query(moved, distance_upper_bound=distance)
+        near = np.isfinite(d)
+        if near.sum() < MIN_VIEW_POINTS:
+            break
+        p, q, n = moved[near], target[index[near]], normals[index[near]]
+        J = np.hstack([np.cross(p - center, n) / radius, n])       # d(residual) / d(rotation * radius, translation)
+        r = np.einsum("ij,ij->i", p - q, n)
+        eigenvalues, V = np.linalg.eigh(J.T @ J)
+        keep = eigenvalues > DEGENERATE_EIGEN_RATIO * eigenvalues[-1]
+        x = -V[:, keep] @ ((V[:, keep].T @ (J.T @ r)) / eigenvalues[keep])
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(x[:3] / radius).as_matrix()
+        step[:3, 3] = center + x[3:] - step[:3, :3] @ center          # the rotation is about the crop centre
+        T = step @ T
+        if np.linalg.norm(x) < ICP_CONVERGED_M:
+            break
+    return T
+
+
+def _thinned(pc: o3d.geometry.PointCloud, voxel_m: float) -> o3d.geometry.PointCloud:
+    out = pc.voxel_down_sample(voxel_m)
+    out.normalize_normals()
+    return out
+
+
+def _unaligned(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud) -> ViewAlignment:
+    before, overlap = residual(view, first, np.eye(4))
+    return ViewAlignment(np.eye(4), False, before, before, overlap)
+
+
+def residual(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, T: np.ndarray) -> tuple[float, float]:
+    """(median point-to-plane distance, overlap fraction) of ``view`` moved by T against ``first``'s
+    surface, over the view's points within the first (widest) ICP distance of it. Point-to-plane, because
+    the distance between two samplings of one surface is not zero point to point."""
+    points = np.asarray(view.points) @ T[:3, :3].T + T[:3, 3]
+    distance, nearest = cKDTree(np.asarray(first.points)).query(points, distance_upper_bound=ALIGN_DISTANCES_M[0])
+    near = np.isfinite(distance)
+    if not near.any():
+        return float("inf"), 0.0
+    offset = points[near] - np.asarray(first.points)[nearest[near]]
+    to_plane = np.abs(np.einsum("ij,ij->i", offset, np.asarray(first.normals)[nearest[near]]))
+    return float(np.median(to_plane)), float(near.mean())

@@ -1,0 +1,53 @@
+"""The object's own points in a fused scene cloud, when no segmentation mask is at hand (path a).
+
+The support is the dominant plane (RANSAC); what stands on it is clustered by distance (DBSCAN),
+and the object is the cluster nearest the user's selected point. Touching objects end up in one
+cluster here: with a segmentation mask, the fusion's masked points are used instead.
+"""
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+#: Points within this distance of the support plane belong to it (m) [choice: about 3x the depth
+#: noise of a D435 at 0.5 m, so the table's noise band is removed whole].
+SUPPORT_DISTANCE_M = 0.004
+#: RANSAC of the plane: points per hypothesis and iterations (open3d's defaults would be too slow).
+PLANE_RANSAC_N, PLANE_ITERATIONS = 3, 200
+#: Two object points closer than this are one object (m) [choice: 3 fusion voxels, 6 mm; gaps
+#: between separate objects are wider than that in a tidy tabletop scene].
+CLUSTER_EPS_M = 0.006
+CLUSTER_MIN_POINTS = 10
+#: The selected point must lie this close to the cluster it picks (m).
+SELECT_RADIUS_M = 0.03
+
+
+class ObjectCloudError(ValueError):
+    """No object found near the selected point."""
+
+
+def object_points_near(points_base: np.ndarray, point_base: np.ndarray) -> np.ndarray:
+    """(M, 3) points of the object the selected point lies on, out of a scene cloud in B (z up)."""
+    points = np.asarray(points_base, dtype=np.float64)
+    if len(points) < CLUSTER_MIN_POINTS:
+        raise ObjectCloudError(f"the scene cloud has {len(points)} points; nothing to cluster")
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    o3d.utility.random.seed(0)  # the same cloud gives the same plane
+    (a, b, c, d), _ = cloud.segment_plane(SUPPORT_DISTANCE_M, PLANE_RANSAC_N, PLANE_ITERATIONS)
+    normal = np.array([a, b, c])
+    if normal[2] < 0:  # the side of the plane the objects stand on is +z of B
+        normal, d = -normal, -d
+    height = points @ normal + d
+    above = points[height > SUPPORT_DISTANCE_M]
+    if len(above) < CLUSTER_MIN_POINTS:
+        raise ObjectCloudError("nothing stands on the support near the selected point (a flat object needs its mask)")
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above)).cluster_dbscan(
+        CLUSTER_EPS_M, CLUSTER_MIN_POINTS))
+    kept = labels >= 0
+    if not kept.any():
+        raise ObjectCloudError("no cluster of points near the selected point")
+    distance = np.linalg.norm(above[kept] - np.asarray(point_base), axis=1)
+    nearest = int(np.argmin(distance))
+    if distance[nearest] > SELECT_RADIUS_M:
+        raise ObjectCloudError(f"the nearest object is {distance[nearest] * 100:.1f} cm from the selected point")
+    return above[labels == labels[kept][nearest]]

@@ -1,0 +1,204 @@
+"""Whole picks through the workflow of Fig. 7.1 over a real router, on the simulated world."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from schemas import codec, keys
+from schemas.driver import ArmState
+from schemas.motion import MotionStopReply, MotionStopRequest, ViewRequest
+from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
+from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
+from services.common.client import call
+from services.common.config import ServiceConfig, client_of
+from services.common.service import Service
+from services.motion.wiring import MotionConfig
+from tests.conftest import REPO, wait_for_token
+from tests.sim.test_sim_service import StateLog
+
+import services.detect.wiring as detect_wiring
+import services.motion.wiring as motion_wiring
+import services.orchestrator.wiring as orchestrator_wiring
+import services.refine.wiring as refine_wiring
+import services.vision.wiring as vision_wiring
+
+IN_PROCESS = {"vision": vision_wiring, "refine": refine_wiring, "motion": motion_wiring,
+              "orchestrator": orchestrator_wiring}
+
+
+@pytest.fixture(scope="module")
+def services(sim_endpoint, sim):
+    """Every service but detect in this process (detect runs as its own process, to be killed)."""
+    running = []
+    for name, wiring in IN_PROCESS.items():
+        config = {"motion": MotionConfig(), "vision": vision_wiring.VisionConfig()}.get(name, ServiceConfig())
+        service = Service(name, config, client_of(sim_endpoint))
+        wiring.build(service)
+        running.append(service.start())
+    yield running
+    for service in reversed(running):
+        service.close()
+
+
+@pytest.fixture(autouse=True)
+def stop_motion_afterwards(sim):
+    """A task that ends on path b2 leaves the assisted control running: stop it for the next test."""
+    yield
+    call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
+
+
+@pytest.fixture
+def detect(sim_endpoint, sim, services):
+    proc = subprocess.Popen([sys.executable, "-m", "services.detect", "-e", sim_endpoint], cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_for_token(sim, keys.alive_key("demo", "detect"), present=True, timeout_s=60)
+    yield proc
+    proc.kill()
+    proc.wait()
+    wait_for_token(sim, keys.alive_key("demo", "detect"), present=False, timeout_s=10)
+
+
+def scene_and_click(sim, objects: list[str], seed: int) -> tuple[float, float]:
+    """Lay out a scene; the user's click: the centre of object 1 in view pose 0's image."""
+    call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=seed, objects=objects), SimScene, 30)
+    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
+    mask = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30).instance_ids == 1
+    rows, cols = np.nonzero(mask)
+    assert len(rows) > 100, "object 1 is not in view"
+    return float(np.median(cols)), float(np.median(rows))
+
+
+def object_z(sim) -> float:
+    return call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth, 10).objects[0].T_base_obj.position_m[2]
+
+
+class Events:
+    def __init__(self, session):
+        self.items: list[tuple[float, WorkflowEvent]] = []
+        self._sub = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key("demo"), self._on)
+
+    def _on(self, sample):
+        self.items.append((time.monotonic(), codec.decode(sample.payload.to_bytes(), WorkflowEvent)))
+
+    def close(self):
+        self._sub.undeclare()
+
+
+def test_path_a_picks_a_box(sim, detect):
+    pixel = scene_and_click(sim, ["box_small", "mug"], seed=4)
+    z0 = object_z(sim)
+    events = Events(sim)
+    try:
+        reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)
+    finally:
+        events.close()
+    assert reply.path == "a" and reply.success, reply.message
+    assert [s.stage for s in reply.stages] == ["scan", "detect", "fuse", "refine", "confirm", "execute"]
+    assert object_z(sim) - z0 > 0.05
+    refined = [e for _, e in events.items if e.stage == "refine" and e.status == "done"]
+    assert refined and refined[0].refined is not None and len(refined[0].boxes_refined) == 4
+
+
+def test_path_b1_picks_a_phone_lying_flat(sim, detect):
+    pixel = scene_and_click(sim, ["cell_phone", "box_small"], seed=4)
+    z0 = object_z(sim)
+    reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)
+    assert reply.path == "b1" and reply.success, reply.message
+    assert [s.stage for s in reply.stages] == ["scan", "detect", "segment", "fuse", "refine", "confirm", "execute"]
+    assert object_z(sim) - z0 > 0.05
+
+
+def test_a_veto_switches_to_assisted_control(sim, detect):
+    pixel = scene_and_click(sim, ["box_small"], seed=6)
+    events = Events(sim)
+
+    def veto_when_asked():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            asked = [e for _, e in events.items if e.status == "awaiting_confirm"]
+            if asked:
+                call(sim, keys.ORCHESTRATOR_CONFIRM.key("demo"), ConfirmRequest(task_id=asked[0].task_id, accept=False),
+                     ConfirmReply, 5)
+                return
+            time.sleep(0.05)
+
+    vetoer = threading.Thread(target=veto_when_asked)
+    vetoer.start()
+    try:
+        reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel), TaskReply, 300)
+    finally:
+        vetoer.join(5)
+        events.close()
+        call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
+    assert reply.path == "b2" and "vetoed" in reply.message
+
+
+def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(sim, detect):
+    pixel = scene_and_click(sim, ["box_small"], seed=7)
+    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)  # so the scan has far to go
+    events = Events(sim)
+    arm = StateLog(sim)
+    outcome = {}
+    worker = threading.Thread(target=lambda: outcome.update(reply=call(
+        sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)))
+    try:
+        worker.start()
+        arm.wait_until(lambda s: s.moving, 20)  # the scan is under way
+        killed_at = time.monotonic()
+        os.kill(detect.pid, signal.SIGKILL)
+        deadline = killed_at + 5
+        failed = []
+        while not failed and time.monotonic() < deadline:
+            failed = [(t, e) for t, e in events.items if e.status == "failed" and "detect" in e.message]
+            time.sleep(0.01)
+        assert failed, "no failure event"
+        assert failed[0][0] - killed_at < 1.0
+        stopped = arm.wait_until(lambda s: not s.moving, 3)
+        assert stopped.mode == "idle"
+        worker.join(30)
+        assert not outcome["reply"].success and "detect" in outcome["reply"].message
+    finally:
+        worker.join(30)
+        events.close()
+        arm.close()
+
+
+def hitl(sim_endpoint: str, *args: str, stdin: str = "") -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "services.orchestrator.cli", *args, "-e", sim_endpoint], cwd=REPO,
+                          input=stdin, capture_output=True, text=True, timeout=300)
+
+
+def test_hitl_pick_json_reports_path_success_movement_and_stage_times(sim, sim_endpoint, detect):
+    import json
+
+    u, v = scene_and_click(sim, ["box_cube", "can"], seed=8)
+    result = hitl(sim_endpoint, "pick", "--at", f"{u:.0f},{v:.0f}", "--yes", "--json")
+    assert result.returncode == 0, result.stdout + result.stderr
+    doc = json.loads(result.stdout)
+    assert doc["path"] == "a" and doc["success"] is True
+    assert set(doc["stages_s"]) >= {"scan", "detect", "fuse", "refine", "execute"}
+    assert 0 <= doc["translation_m"] < 0.01 and doc["rotation_deg"] >= 0 and doc["tilt_m"] >= 0
+
+
+def test_hitl_pick_asks_before_executing_and_a_no_vetoes(sim, sim_endpoint, detect):
+    u, v = scene_and_click(sim, ["box_cube"], seed=9)
+    result = hitl(sim_endpoint, "pick", "--at", f"{u:.0f},{v:.0f}", stdin="n\n")
+    call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
+    assert "execute this grasp?" in result.stderr
+    assert "path b2" in result.stdout and "vetoed" in result.stdout
+
+
+def test_hitl_status_and_snapshot(sim, sim_endpoint, services, tmp_path):
+    status = hitl(sim_endpoint, "status")
+    assert status.returncode == 0 and "orchestrator" in status.stdout and "arm:" in status.stdout
+    snap = hitl(sim_endpoint, "snapshot", "--out", str(tmp_path / "view0.png"))
+    assert snap.returncode == 0, snap.stderr
+    import cv2
+    assert cv2.imread(str(tmp_path / "view0.png")).shape == (480, 640, 3)

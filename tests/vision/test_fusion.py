@@ -1,0 +1,102 @@
+"""Two-view fusion (sec. 4.3) on frames of the simulated world: the views land on the true surfaces
+in the base frame, a second camera pose that is off by millimetres and a degree is aligned back
+by ICP, and bad input gets FusionError."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import open3d as o3d
+import pytest
+from scipy.spatial.transform import Rotation
+
+import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from services.sim.world import SimWorld
+from services.vision.fusion import CROP_RADIUS_M, FusionError, fuse_views
+from services.vision.known.sim_models import look_at, mesh_of_spec, rgbd_of
+
+SCENE = ["box_long", "mug", "bottle"]
+MUG = 1                      # index of the selected object in SCENE
+VIEW_EYES_M = [(0.25, -0.12, 0.45), (0.3, 0.2, 0.4)]   # two view poses about 45 deg apart round the mug
+
+
+@pytest.fixture(scope="module")
+def views():
+    """Two views of the mug's scene: (frames, object masks, ground-truth mug surface, selected point)."""
+    with SimWorld() as world:
+        truth = world.reset(1, SCENE)
+        center = truth[MUG].T_base_obj[:3, 3] + (0.0, 0.0, 0.05)     # a point the user clicked on the mug
+        frames, masks = [], []
+        for eye in VIEW_EYES_M:
+            world.move_to(look_at(eye, center, world.T_gripper_cam), speed_mps=0.5)
+            assert world.run_until_idle()
+            (frame,) = world.capture(1)
+            frames.append(rgbd_of(frame))
+            masks.append(frame.instance_ids == MUG + 1)
+        mesh = mesh_of_spec(world.objects[MUG]).transform(truth[MUG].T_base_obj)
+    surface = o3d.t.geometry.RaycastingScene()
+    surface.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    return frames, masks, surface, center
+
+
+def distance_to(surface, points: np.ndarray) -> np.ndarray:
+    return surface.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+
+def perturbed(frame, dt_m=(0.006, -0.004, 0.005), rot_deg=(0.8, -1.0, 0.6)):
+    """The frame with its camera pose off, as after a slightly wrong calibration (9 mm, 1.4 deg)."""
+    D = np.eye(4)
+    D[:3, :3] = Rotation.from_euler("xyz", rot_deg, degrees=True).as_matrix()
+    D[:3, 3] = dt_m
+    return replace(frame, T_base_cam=D @ frame.T_base_cam)
+
+
+def test_two_views_land_on_the_true_surface(views):
+    frames, masks, surface, center = views
+    fused = fuse_views(frames, center, masks=masks)
+    d = distance_to(surface, fused.object_points_base)
+    assert np.median(d) < 0.001 and np.percentile(d, 95) < 0.003, (np.median(d), np.percentile(d, 95))
+    # The views agree where they overlap; with exact poses ICP finds nothing to gain and changes nothing.
+    second = fused.alignments[1]
+    assert second.residual_after_m < 0.0015 and second.overlap > 0.5
+    assert not second.applied
+    np.testing.assert_array_equal(fused.T_base_cam[1], frames[1].T_base_cam)
+    # Cropped around the selected point, voxelized, with colours and unit normals.
+    assert np.linalg.norm(fused.points_base - center, axis=1).max() <= CROP_RADIUS_M + 1e-9
+    assert len(fused.points_base) == len(fused.normals_base) == len(fused.colors_rgb) > 5000
+    np.testing.assert_allclose(np.linalg.norm(fused.normals_base, axis=1), 1.0, atol=1e-6)
+    # The second view adds object surface the first does not see.
+    one = fuse_views(frames[:1], center, masks=masks[:1])
+    assert len(fused.object_points_base) > 1.2 * len(one.object_points_base)
+
+
+def test_a_camera_pose_off_by_millimetres_is_aligned_back(views):
+    frames, masks, surface, center = views
+    off = [frames[0], perturbed(frames[1])]
+    unaligned = fuse_views(off, center, masks=masks, align=False)
+    aligned = fuse_views(off, center, masks=masks)
+    before, after = unaligned.alignments[1], aligned.alignments[1]
+    assert before.residual_after_m > 0.005                    # the views disagree by the pose error ...
+    assert after.applied and after.residual_after_m < 0.0015    # ... and agree again after ICP
+    d_before = distance_to(surface, unaligned.object_points_base)
+    d_after = distance_to(surface, aligned.object_points_base)
+    assert np.percentile(d_before, 95) > 0.008
+    assert np.median(d_after) < 0.001 and np.percentile(d_after, 95) < 0.003, (np.median(d_after), np.percentile(d_after, 95))
+
+
+def test_bad_input_gets_a_fusion_error(views):
+    frames, masks, _, center = views
+    with pytest.raises(FusionError, match="at least one frame"):
+        fuse_views([], center)
+    with pytest.raises(FusionError, match="no camera pose"):
+        fuse_views([replace(frames[0], T_base_cam=None)], center)
+    with pytest.raises(FusionError, match="depth points within"):
+        fuse_views(frames, center + (0.0, 0.0, 1.0))             # a point in mid-air, far from any surface
+    with pytest.raises(FusionError, match="3 finite numbers"):
+        fuse_views(frames, (np.nan, 0.0, 0.0))
+    with pytest.raises(FusionError, match="masks for"):
+        fuse_views(frames, center, masks=masks[:1])
+    with pytest.raises(FusionError, match="mask 0 is"):
+        fuse_views(frames[:1], center, masks=[np.ones((4, 4), bool)])
+    with pytest.raises(FusionError, match="voxel"):
+        fuse_views(frames, center, voxel_m=0.0)
