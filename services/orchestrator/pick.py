@@ -101,6 +101,8 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
         if event.status == "awaiting_confirm":
             threading.Thread(target=ask, args=(event,), daemon=True).start()
             return
+        if event.status == "started":
+            return
         detail = f" ({event.message})" if event.message else ""
         say(f"  {event.stage:<8} {event.status:<8} {event.seconds:6.2f} s{detail}")
 
