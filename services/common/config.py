@@ -170,3 +170,23 @@ def client_of(endpoint: str) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return conf
+
+
+def pixel_arg(text: str) -> tuple[float, float]:
+    """An argparse type: ``U,V`` (column, row) of an image pixel, e.g. ``--at 320,240``."""
+    try:
+        u, v = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected U,V (column,row), got {text!r}") from None
+    return u, v
+
+
+def int_pixel_arg(text: str) -> tuple[int, int]:
+    """:func:`pixel_arg` for whole pixels."""
+    try:
+        u, v = pixel_arg(text)
+    except argparse.ArgumentTypeError:
+        u = v = 0.5  # not numbers: the same message as for fractions
+    if not (u.is_integer() and v.is_integer()):
+        raise argparse.ArgumentTypeError(f"expected U,V as two integers (column,row), got {text!r}")
+    return int(u), int(v)

@@ -29,6 +29,7 @@ from services.detect.antipodal import AntipodalDetector, Detection
 from services.detect.detector import DetectInputError
 from services.detect.filtering import CategorizedGrasp, FilterResult, filter_grasps, filter_grasps_without_base
 from services.vision.frames import RGBD
+from services.common.config import int_pixel_arg
 
 
 class ReplayError(ValueError):
@@ -41,7 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     grasps = sub.add_parser("grasps", help="detect and categorize grasps at a pixel of a recorded frame")
     grasps.add_argument("--replay", type=Path, required=True, metavar="FOLDER", help="a recording folder")
-    grasps.add_argument("--at", required=True, metavar="U,V", type=_pixel,
+    grasps.add_argument("--at", required=True, metavar="U,V", type=int_pixel_arg,
                         help="the selected pixel: column,row (e.g. 320,240)")
     grasps.add_argument("--frame", type=int, default=None, metavar="N",
                         help="frame number N (the NNNNNN of the file names; default: the first)")
@@ -113,13 +114,6 @@ def format_table(report: dict) -> str:
         lines.append(f"{g['category']:<16} {g['score']:>6.3f} {g['width_m']:>8.4f}  {g['position_m']}")
     return "\n".join(lines)
 
-
-def _pixel(text: str) -> tuple[int, int]:
-    try:
-        u, v = (int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected U,V as two integers (column,row), got {text!r}") from None
-    return u, v
 
 
 # --- a minimal reader of the replay format -------------------------------------------------------------

@@ -33,7 +33,7 @@ from schemas.errors import CallTimeout, DecodeError, HitlError, RemoteError, Una
 from schemas.orchestrator import TaskRequest
 from schemas.service import Health, HealthRequest
 from services.common.client import call
-from services.common.config import ConfigError, add_zenoh_flags, zenoh_config
+from services.common.config import ConfigError, add_zenoh_flags, pixel_arg, zenoh_config
 from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router
 
 EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("pick", help="grasp an object through the whole workflow (Fig. 7.1)")
     target = p.add_mutually_exclusive_group(required=True)
-    target.add_argument("--at", type=pixel, metavar="U,V", help="the object at this pixel of view pose 0's image")
+    target.add_argument("--at", type=pixel_arg, metavar="U,V", help="the object at this pixel of view pose 0's image")
     target.add_argument("--object", metavar="NAME", help="a known object from the database")
     p.add_argument("--yes", action="store_true", help="execute the refined grasp without asking")
     p.add_argument("--assisted", action="store_true", help="go straight to the assisted velocity control")
@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_flags(p)
 
     p = sub.add_parser("teleop", help="drive the assisted velocity control (sec. 7.2) from the keyboard")
-    p.add_argument("--at", type=pixel, default=None, metavar="U,V",
+    p.add_argument("--at", type=pixel_arg, default=None, metavar="U,V",
                    help="start it on this pixel of view pose 0's image (else join a running session)")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
@@ -135,15 +135,6 @@ def main(argv: list[str] | None = None) -> int:
     except zenoh.ZError as exc:  # raised by zenoh.open when no router answers at the endpoints
         print(f"hitl {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
         return EXIT_UNAVAILABLE
-
-
-def pixel(text: str) -> tuple[float, float]:
-    """``U,V`` (column, row) for argparse."""
-    try:
-        u, v = (float(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"want U,V (column,row), got {text!r}") from None
-    return u, v
 
 
 def run_router(args: argparse.Namespace) -> int:

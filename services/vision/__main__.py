@@ -25,6 +25,7 @@ import numpy as np
 from services.vision.replay import RecordingError, Replay
 from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
 from services.vision.selection import DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, VOTING_FRAMES, select_and_vote
+from services.common.config import int_pixel_arg
 
 PROG = "python -m services.vision"
 #: Offline commands; anything else on the command line is the service's flags.
@@ -34,13 +35,6 @@ SUBCOMMANDS = ("segment",)
 class _UsageError(ValueError):
     """An argument that only the recording shows to be wrong (a pixel off the image, ...)."""
 
-
-def _pixel(text: str) -> tuple[int, int]:
-    try:
-        u, v = (int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected U,V as two integers (column,row), got {text!r}") from None
-    return u, v
 
 
 def _positive_int(text: str) -> int:
@@ -69,7 +63,7 @@ def add_segment_parser(sub: argparse._SubParsersAction) -> None:
                                    "(sec. 4.2: 100 base votes times confidence per frame; a frame with no object "
                                    "near the pixel votes 'unknown').")
     p.add_argument("--replay", type=Path, required=True, metavar="FOLDER", help="a recording folder (see replay.py)")
-    p.add_argument("--at", required=True, type=_pixel, metavar="U,V", help="the selected pixel: column,row")
+    p.add_argument("--at", required=True, type=int_pixel_arg, metavar="U,V", help="the selected pixel: column,row")
     p.add_argument("--frame", type=int, default=None, metavar="N",
                    help="first frame of the burst: the NNNNNN of its file names (default: the first)")
     p.add_argument("--burst", type=_positive_int, default=VOTING_FRAMES, metavar="K",
