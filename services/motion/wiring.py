@@ -88,15 +88,22 @@ class Motion:
     @contextmanager
     def _operation(self, name: str) -> Iterator[None]:
         """One arm-moving operation at a time; a stop request applies to the one running."""
-        if not self._busy.acquire(blocking=False):
-            raise Busy(f"the arm is busy with {self._current}", current=self._current)
+        self._claim(name)
         try:
-            self._current = name
-            self._stop.clear()
             yield
         finally:
-            self._current = None
-            self._busy.release()
+            self._release()
+
+    def _claim(self, name: str) -> None:
+        """Take the arm for ``name`` or answer busy; ``_release`` gives it back (from any thread)."""
+        if not self._busy.acquire(blocking=False):
+            raise Busy(f"the arm is busy with {self._current}", current=self._current)
+        self._current = name
+        self._stop.clear()
+
+    def _release(self) -> None:
+        self._current = None
+        self._busy.release()
 
     def execute(self, request: ExecuteRequest) -> ExecuteReply:
         pose = request.grasp.pose
@@ -123,10 +130,7 @@ class Motion:
             target = pregrasp_target(u, v, frame.depth_m, frame.intrinsics.matrix(), frame.T_base_cam)
         except AssistedInputError as exc:
             raise BadRequest(str(exc), field=exc.field) from None
-        if not self._busy.acquire(blocking=False):
-            raise Busy(f"the arm is busy with {self._current}", current=self._current)
-        self._current = "assist"
-        self._stop.clear()
+        self._claim("assist")  # held by the session's thread until it ends
         session = AssistSession(self.arm, target, self._stop, self._assist_state.put)
         self._session = session
 
@@ -135,8 +139,7 @@ class Motion:
                 session.run()
             finally:
                 self._session = None
-                self._current = None
-                self._busy.release()
+                self._release()
 
         self._assist_thread = threading.Thread(target=run, name="motion:assist", daemon=True)
         self._assist_thread.start()

@@ -243,15 +243,9 @@ def call_command(args: argparse.Namespace) -> int:
     with zenoh.open(zenoh_config(args)) as session:
         try:
             reply = call(session, spec.key(robot), request, spec.reply, args.timeout)
-        except RemoteError as exc:
+        except RemoteError as exc:  # printed as JSON here; unavailable and timeout are main()'s
             print(json.dumps({"error": exc.reply.model_dump(mode="json")}, indent=2))
             return EXIT_REMOTE
-        except Unavailable as exc:
-            print(f"hitl call: {exc}", file=sys.stderr)
-            return EXIT_UNAVAILABLE
-        except CallTimeout as exc:
-            print(f"hitl call: {exc}", file=sys.stderr)
-            return EXIT_TIMEOUT
     print(json.dumps(printable(reply.model_dump(mode="python"), args.full_arrays), indent=2))
     return EXIT_OK
 
