@@ -118,7 +118,7 @@ VISION_SEGMENT = QuerySpec("vision", "segment", SegmentRequest, SegmentReply,
 VISION_SCENE = QuerySpec("vision", "scene", SceneRequest, SceneReply,
                          "fuse views into object and scene clouds in the base frame (sec. 4.3)")
 VISION_LOCATE = QuerySpec("vision", "locate", LocateRequest, LocateReply,
-                          "a known object's pose and fitness by point-pair features (sec. 4.3)")
+                          "a named known object's pose, fitness and stored grasps by point-pair features (sec. 4.3)")
 DETECT_GRASPS = QuerySpec("detect", "grasps", DetectRequest, DetectReply,
                           "initial grasps near a pixel, best per direction category (ch. 5)")
 ORCHESTRATOR_TASK = QuerySpec("orchestrator", "task", TaskRequest, TaskReply,

@@ -11,6 +11,7 @@ from schemas.base import Message
 from schemas.grasp import Grasp
 from schemas.motion import StageTime
 from schemas.quality import CollisionBox
+from schemas.sensing import PointCloud
 
 Path = Literal["a", "b1", "b2", "known", "none"]
 """a: detected grasp refined; b1: default grasp refined on the silhouette; b2: assisted velocity
@@ -24,7 +25,9 @@ class TaskRequest(Message):
     schema_version = 1
 
     pixel_uv: tuple[float, float] | None = Field(None, strict=False)
+    """The object at this pixel of view pose 0's image; with ``object_name``, which instance it is."""
     object_name: str | None = Field(None, max_length=64)
+    """A known object of the vision service's database (the known-object path)."""
     auto_confirm: bool = False
     """Execute the refined grasp without asking (``hitl pick --yes``)."""
     confirm_timeout_s: float = Field(120.0, gt=0, le=3600)
@@ -32,9 +35,11 @@ class TaskRequest(Message):
     """Go straight to the assisted velocity control (low autonomy mode)."""
 
     @model_validator(mode="after")
-    def _one_target(self) -> "TaskRequest":
-        if (self.pixel_uv is None) == (self.object_name is None):
-            raise ValueError("give exactly one of pixel_uv and object_name")
+    def _a_target(self) -> "TaskRequest":
+        if self.pixel_uv is None and self.object_name is None:
+            raise ValueError("give pixel_uv, object_name, or both")
+        if self.assisted and self.pixel_uv is None:
+            raise ValueError("the assisted velocity control starts from a pixel: give pixel_uv")
         return self
 
 
@@ -103,7 +108,9 @@ class WorkflowEvent(Message):
     path: Path = "none"
     name: str | None = None
     mask: Array(np.bool_, (None, None)) | None = None
-    """The object's mask in view 0's image, after segmentation (Fig. 7.2)."""
+    """The object's mask in view 0's image, after segmentation (Fig. 7.2) or locating."""
+    model: PointCloud | None = None
+    """A located known object's model at its pose in B, drawn over the scene (Fig. 4.8)."""
     initial: Grasp | None = None
     refined: Grasp | None = None
     boxes_initial: list[CollisionBox] = Field(default_factory=list)

@@ -82,10 +82,12 @@ class LocateRequest(Message):
     schema_version = 1
 
     name: str = Field(min_length=1, max_length=64)
+    """The object's name in the vision service's object database."""
     frames: list[RGBDFrame] = Field(default_factory=list, max_length=MAX_FRAMES)
-    """Empty: the vision service captures a burst itself."""
+    """The burst (the camera held still); empty: the vision service captures a burst itself."""
     pixel_uv: PixelUV | None = Field(None, strict=False)
-    """Where the user pointed, to pick among several instances."""
+    """Where the user pointed in ``frames[0]``, to pick among several instances; None: the service
+    tries the segmented instances of the right size and keeps the one the model explains best."""
 
 
 class LocateReply(Message):
@@ -93,14 +95,35 @@ class LocateReply(Message):
     schema_version = 1
 
     found: bool
+    """A pose was computed for an instance in the image (False: ``reason`` says why not)."""
+    reason: str = Field("", max_length=1000)
+    """Why nothing was found, or why the pose was not accepted; empty when accepted."""
+    T_cam_obj: Pose | None = None
+    """The object frame O in ``frames[0]``'s camera frame C."""
     T_base_obj: Pose | None = None
+    """O in the base frame B."""
     fitness: float = Field(0.0, ge=0, le=1)
-    """ICP fitness: the share of model points with a scene point nearby."""
+    """Share of the cropped scene points within the inlier distance of the posed model."""
     rmse_m: float | None = None
+    """RMS distance of those inliers to the model."""
+    see_through: float = Field(0.0, ge=0, le=1)
+    """Share of the model's camera-facing surface behind which the camera measured something farther."""
+    vote_share: float = Field(0.0, ge=0, le=1)
+    """PPF votes of the frames agreeing on the pose over all frames' votes (the burst vote of sec. 4.3)."""
+    frames_agreeing: int = Field(0, ge=0)
     accepted: bool = False
-    """The fitness passes the service's threshold; the GUI shows it so the user can reject a false match."""
+    """Fitness, RMSE and see-through pass the service's thresholds: a suggestion; the GUI shows the
+    posed ``model`` over the scene so that the user can reject a false match (sec. 4.3)."""
     grasps: list[Grasp] = Field(default_factory=list)
-    """The object's stored grasps, in the base frame."""
+    """The object's stored grasps at the found pose, in B, in stored order; their score is the match fitness."""
+    model: PointCloud | None = None
+    """The object's model points at the found pose in B (the green points of Fig. 4.8)."""
+    mask: Array(np.bool_, (None, None)) | None = None
+    """(H, W) the crop of ``frames[0]`` the model was matched to."""
+    bbox_px: tuple[int, int, int, int] | None = Field(None, strict=False)
+    """(x0, y0, x1, y1) of the mask."""
+    seconds: float = Field(0.0, ge=0)
+    """Time the service spent segmenting and matching."""
 
 
 class DetectRequest(Message):

@@ -3,7 +3,7 @@
     hitl router [--config FILE] [--listen EP ...] [--connect EP ...]   run a Zenoh router
     hitl services [--json]                                             live services, machine, version, uptime
     hitl call KEY --json '{...}' [--timeout S]                         one typed query, reply or error printed
-    hitl pick --at U,V | --object NAME [--yes] [--json]                the whole workflow (Fig. 7.1)
+    hitl pick --at U,V | --object NAME [--at U,V] [--yes] [--json]     the whole workflow (Fig. 7.1)
     hitl status                                                        live services and the arm
     hitl snapshot --out view0.png                                      the image that pick pixels refer to
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
@@ -68,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     add_zenoh_flags(p)
 
     p = sub.add_parser("pick", help="grasp an object through the whole workflow (Fig. 7.1)")
-    target = p.add_mutually_exclusive_group(required=True)
-    target.add_argument("--at", type=pixel_arg, metavar="U,V", help="the object at this pixel of view pose 0's image")
-    target.add_argument("--object", metavar="NAME", help="a known object from the database")
+    p.add_argument("--at", type=pixel_arg, metavar="U,V", help="the object at this pixel of view pose 0's image")
+    p.add_argument("--object", metavar="NAME", help="a known object from the vision service's database "
+                                                   "(with --at: the instance at that pixel)")
     p.add_argument("--yes", action="store_true", help="execute the refined grasp without asking")
     p.add_argument("--assisted", action="store_true", help="go straight to the assisted velocity control")
     p.add_argument("--json", action="store_true", help="machine-readable result")
@@ -98,6 +98,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=None, help="the random scene's seed (default: a new one)")
 
     args = parser.parse_args(argv)
+    if args.command == "pick" and args.at is None and args.object is None:
+        parser.error("hitl pick: give --at U,V, --object NAME, or both")
+    if args.command == "pick" and args.assisted and args.at is None:
+        parser.error("hitl pick: --assisted starts from a pixel: give --at U,V")
     try:
         if args.command == "router":
             return run_router(args)

@@ -1,7 +1,7 @@
 """``hitl pick``: one grasping task from the command line, with progress, confirmation and a result.
 
-    hitl pick --at U,V [--yes] [--json]        the object at pixel (U, V) of view pose 0's image
-    hitl pick --object NAME [--yes] [--json]   a known object from the database
+    hitl pick --at U,V [--yes] [--json]                  the object at pixel (U, V) of view pose 0's image
+    hitl pick --object NAME [--at U,V] [--yes] [--json]  a known object from the vision service's database
 
 Without ``--yes`` the refined grasp is described and the user answers y (execute) or n (veto: the
 task switches to the assisted velocity control). ``--json`` prints one JSON object: the path taken,

@@ -1,6 +1,6 @@
 """The workflow of Fig. 7.1 as an explicit state machine.
 
-    select -> scan (two view poses) -> [known object: locate -> refine stored grasp]
+    select -> scan (two view poses) -> [known object: locate -> fuse -> refine(stored grasp); a rejected match: as unknown]
                                     -> detect -> grasp found?  yes: path a:  fuse -> refine(detected)
                                                                no:  segment -> found? yes: path b1: fuse -> refine(default, silhouette)
                                                                                       no:  path b2: assisted velocity control
@@ -25,14 +25,15 @@ import numpy as np
 
 from schemas import keys
 from schemas.driver import CaptureRequest
-from schemas.errors import BadRequest, HitlError, Stopped, Unavailable
+from schemas.errors import BadRequest, HitlError, NotFound, Stopped, Unavailable
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
 from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent
 from schemas.quality import CameraMask, RefineReply, RefineRequest
 from schemas.sensing import RGBDFrame
-from schemas.vision import DetectRequest, LocateRequest, SceneRequest, SegmentReply, SegmentRequest, VOTING_FRAMES
+from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, SceneRequest, SegmentReply,
+                            SegmentRequest)
 from services.orchestrator.remote import Remote
 
 
@@ -151,11 +152,15 @@ class Workflow:
         request = task.request
         views, burst = self._scan(task)
         frame0 = burst[0]
+        if request.assisted:
+            return self._assist(task, frame0, request.pixel_uv, "low autonomy mode chosen")
         if request.object_name is not None:
             return self._known(task, views, burst)
-        pixel = request.pixel_uv
-        if request.assisted:
-            return self._assist(task, frame0, pixel, "low autonomy mode chosen")
+        return self._unknown(task, views, burst, request.pixel_uv)
+
+    def _unknown(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], pixel) -> str:
+        """Paths a, b1 and b2 for the object at ``pixel`` of view 0."""
+        frame0 = burst[0]
         with self._stage(task, Stage.DETECT) as shown:
             detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=frame0, pixel_uv=pixel), self.timeouts.detect_s)
             shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
@@ -194,20 +199,44 @@ class Workflow:
         return [burst[0], second[0]], burst
 
     def _known(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame]) -> str:
-        name = task.request.object_name
+        """The known-object path (sec. 4.3, 7.1): locate, a stored grasp, refined for collisions.
+        A pose the vision service does not accept is a false match the user would reject (sec. 4.3):
+        with a pixel the task goes on as for an unknown object there, else it ends with the reason."""
+        name, pixel = task.request.object_name, task.request.pixel_uv
         task.path, task.name = "known", name
         with self._stage(task, Stage.LOCATE) as shown:
-            located = self._call(task, keys.VISION_LOCATE, LocateRequest(name=name, frames=burst), self.timeouts.locate_s)
-            shown["message"] = f"fitness {located.fitness:.2f}" + ("" if located.accepted else " (rejected)")
-        if not (located.found and located.accepted and located.grasps):
-            raise BadRequest(f"{name} was not found with confidence, or has no stored grasp", name=name)
-        origin = located.T_base_obj.matrix()[:3, 3]
-        pixel = project(burst[0], origin)
-        with self._stage(task, Stage.FUSE):
-            scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=views, pixel_uv=pixel), self.timeouts.fuse_s)
-        # The stored grasp is refined only to clear collisions (sec. 7.1).
+            located: LocateReply = self._call(task, keys.VISION_LOCATE, LocateRequest(name=name, frames=burst, pixel_uv=pixel),
+                                              self.timeouts.locate_s)
+            verdict = "accepted" if located.accepted else f"rejected: {located.reason}"
+            shown.update(mask=located.mask, model=located.model,
+                         message=f"fitness {located.fitness:.2f}, {verdict}" if located.found else located.reason)
+        if not (located.found and located.accepted):
+            why = located.reason if located.found else f"{name} was not found: {located.reason}"
+            if pixel is None:
+                raise NotFound(f"{why} (point at it with --at U,V to grasp it as an unknown object)", name=name)
+            task.path = "none"
+            return self._unknown(task, views, burst, pixel)
+        if located.T_base_obj is None or located.model.frame != FRAME_BASE:
+            raise BadRequest("the vision service located the object without the camera's pose in the base frame")
+        model = located.model.points_m.astype(np.float64)
+        if pixel is None:
+            pixel = project(burst[0], model.mean(axis=0))
+        with self._stage(task, Stage.FUSE) as shown:
+            scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=views, pixel_uv=pixel, mask=located.mask),
+                               self.timeouts.fuse_s)
+            shown["message"] = f"scene {len(scene.scene.points_m)} points"
+        grasp = min(located.grasps, key=approach_rise, default=None)
+        silhouette = None
+        if located.mask is not None:
+            silhouette = CameraMask(mask=located.mask.astype(np.uint8), intrinsics=burst[0].intrinsics,
+                                    T_base_cam=burst[0].T_base_cam)
+        # Of the stored grasps, the one that comes most steeply from above [choice]: top-down is the
+        # default direction (sec. 7.1) and reaches over clutter, and the pose of a symmetric object is
+        # any of its look-alikes, so the stored order says little in B. The model is the object's
+        # cloud: complete, where the views see one side. No stored grasp: the universal default
+        # grasp over the model, as on path b1.
         return self._refine_confirm_execute(task, burst[0], pixel, RefineRequest(
-            grasp=located.grasps[0], object=scene.object, scene=scene.scene))
+            grasp=grasp, object=located.model, scene=scene.scene, silhouette=silhouette))
 
     def _refine_confirm_execute(self, task: Task, frame0: RGBDFrame, pixel, request: RefineRequest) -> str:
         with self._stage(task, Stage.REFINE) as shown:
@@ -271,6 +300,11 @@ class Workflow:
         task.cancel.set()
         self._stop_arm()
         return task.task_id
+
+
+def approach_rise(grasp: Grasp) -> float:
+    """The upward component of a base-frame grasp's approach direction z_G (-1: straight down)."""
+    return float(grasp.pose.matrix()[2, 2])
 
 
 def project(frame: RGBDFrame, point_base: np.ndarray) -> tuple[float, float]:

@@ -100,6 +100,18 @@ def _f(values) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
 
 
+def scene_specs(seed: int, objects: Sequence[str | ObjectSpec],
+                user_objects: dict[str, MeshObject] | None = None) -> list[ObjectSpec]:
+    """The objects of ``SimWorld.reset(seed, objects)``, their parameters drawn from ``seed`` as there
+    (so that a known-object database can hold the very objects of a seeded scene)."""
+    ss_objects = np.random.SeedSequence(int(seed)).spawn(3)[0]
+    try:
+        return [o if isinstance(o, ObjectSpec) else make_object(o, np.random.default_rng(ss), user_objects)
+                for o, ss in zip(objects, ss_objects.spawn(len(objects)))]
+    except (KeyError, ValueError) as exc:        # unknown name, unreadable mesh
+        raise CommandError(exc.args[0]) from exc
+
+
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.ascontiguousarray(R, dtype=np.float64).ravel())
@@ -285,12 +297,8 @@ class SimWorld:
             raise CommandError(f"at most {MAX_OBJECTS} objects per scene, got {len(objects)}")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise CommandError(f"seed must be an integer >= 0, got {seed!r}")
-        ss_objects, ss_place, ss_sensor = np.random.SeedSequence(int(seed)).spawn(3)
-        try:
-            specs = [o if isinstance(o, ObjectSpec) else make_object(o, np.random.default_rng(ss), self.user_objects)
-                     for o, ss in zip(objects, ss_objects.spawn(len(objects)))]
-        except (KeyError, ValueError) as exc:        # unknown name, unreadable mesh
-            raise CommandError(exc.args[0]) from exc
+        _, ss_place, ss_sensor = np.random.SeedSequence(int(seed)).spawn(3)
+        specs = scene_specs(int(seed), objects, self.user_objects)
         previous = dict(self.__dict__)
         try:
             self._build(specs)

@@ -1,6 +1,9 @@
 """The vision service's queries: ``vision/segment`` (sec. 4.2), ``vision/scene`` (two-view fusion,
-sec. 4.3); ``vision/locate`` joins when the known-object database lands."""
+sec. 4.3) and ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3)."""
 from __future__ import annotations
+
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -9,14 +12,18 @@ from pydantic import Field
 from schemas import keys
 from schemas.driver import CaptureRequest, RGBDBurst
 from schemas.errors import BadRequest, NotFound
-from schemas.geometry import FRAME_BASE
-from schemas.sensing import PointCloud
-from schemas.vision import SceneReply, SceneRequest, SegmentReply, SegmentRequest
+from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
+from schemas.grasp import Grasp
+from schemas.sensing import PointCloud, RGBDFrame
+from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, SceneReply, SceneRequest, SegmentReply,
+                            SegmentRequest)
 from services.common.client import call
 from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.vision.frames import RGBD
 from services.vision.fusion import FusionError, fuse_views
+from services.vision.known import ObjectDatabase
+from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
 from services.vision.segmentation import make_segmenter
 from services.vision.selection import DEFAULT_GRASPABLE, select_and_vote
@@ -24,16 +31,18 @@ from services.vision.selection import DEFAULT_GRASPABLE, select_and_vote
 #: Longest the vision service waits for a burst it captures itself (s).
 CAPTURE_TIMEOUT_S = 10.0
 
+#: The object frame's name in the poses ``vision/locate`` returns.
+FRAME_OBJECT = "object"
+
 #: Pixels around the selected one whose depth gives the selected point (a hole at the pixel itself is common).
 PIXEL_WINDOW_PX = 5
 
 
 def selected_point(frame: RGBD, pixel_uv: tuple[float, float]) -> np.ndarray:
     """The 3-D point in B under the selected pixel: the median depth of a small window."""
-    u, v = (int(round(c)) for c in pixel_uv)
+    check_pixel(frame, pixel_uv)
     h, w = frame.shape
-    if not (0 <= u < w and 0 <= v < h):
-        raise BadRequest(f"pixel ({u}, {v}) is outside the {w}x{h} image", field="pixel_uv")
+    u, v = (min(int(round(c)), n - 1) for c, n in zip(pixel_uv, (w, h)))
     r = PIXEL_WINDOW_PX // 2
     window = frame.depth_m[max(0, v - r):v + r + 1, max(0, u - r):u + r + 1]
     depths = window[window > 0]
@@ -67,6 +76,8 @@ class VisionConfig(ServiceConfig):
     """Class names the user may pick (the graspable-object list of sec. 4.2)."""
     segmenter: str = "model_free"
     """The segmentation backend (services/vision/segmentation)."""
+    object_db: Path | None = None
+    """The known-object database folder; None: ``$HITL_OBJECT_DB``, else ``~/.local/share/hitl/objects``."""
 
 
 class Vision:
@@ -74,23 +85,67 @@ class Vision:
         self.service = service
         self.config = config
         self.segmenter = make_segmenter(config.segmenter)
+        self.objects = ObjectDatabase(config.object_db)
         service.query(keys.VISION_SEGMENT, self.segment)
         service.query(keys.VISION_SCENE, scene)
+        service.query(keys.VISION_LOCATE, self.locate)
+
+    def _burst(self, given: list[RGBDFrame], n_frames: int) -> list[RGBDFrame]:
+        """The request's frames, or a burst the service captures from the hand camera."""
+        return given or call(self.service.session, keys.camera_capture().key(self.config.robot),
+                             CaptureRequest(n_frames=n_frames), RGBDBurst, CAPTURE_TIMEOUT_S).frames
 
     def segment(self, request: SegmentRequest) -> SegmentReply:
-        messages = request.frames or call(self.service.session, keys.camera_capture().key(self.config.robot),
-                                          CaptureRequest(n_frames=request.n_frames), RGBDBurst, CAPTURE_TIMEOUT_S).frames
+        messages = self._burst(request.frames, request.n_frames)
         frames = [RGBD.from_message(f) for f in messages]
-        h, w = frames[0].shape
+        check_pixel(frames[0], request.pixel_uv)
         u, v = request.pixel_uv
-        if not (0 <= u < w and 0 <= v < h):
-            raise BadRequest(f"pixel ({u:g}, {v:g}) is outside the {w}x{h} image", field="pixel_uv")
         graspable = request.graspable if request.graspable is not None else self.config.graspable
         result = select_and_vote([self.segmenter.segment(f) for f in frames], (u, v), graspable)
         frame = messages[result.frame_index] if result.frame_index is not None else None
         return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,
                             mask=result.mask, bbox_px=None if result.instance is None else result.instance.bbox_px,
                             frame=frame)
+
+    def locate(self, request: LocateRequest) -> LocateReply:
+        start = time.perf_counter()
+        if request.name not in self.objects:
+            known = ", ".join(self.objects.names()) or "none"
+            raise NotFound(f"no object {request.name!r} in the object database {self.objects.root} (known: {known}); "
+                           f"add it with `python -m services.vision.known add`", field="name")
+        obj = self.objects.get(request.name)       # a damaged entry is the service's problem: `internal`
+        locator = self.objects.locator(request.name)
+        messages = self._burst(request.frames, VOTING_FRAMES)
+        frames = [RGBD.from_message(f) for f in messages]
+        if request.pixel_uv is not None:
+            check_pixel(frames[0], request.pixel_uv)
+        if len({f.shape for f in frames}) > 1:
+            raise BadRequest("the frames of a burst must have one image size", field="frames")
+        search = find_known_object(locator, frames, self.segmenter.segment(frames[0]),
+                                   class_name=obj.class_name, pixel_uv=request.pixel_uv)
+        inst = search.instance
+        shown = dict(mask=None if inst is None else inst.mask, bbox_px=None if inst is None else inst.bbox_px)
+        found = search.result
+        if found is None:
+            return LocateReply(found=False, reason=search.reason, seconds=time.perf_counter() - start, **shown)
+        T_base_obj = found.T_base_obj               # wire frames always carry T_base_cam
+        model = obj.model.points_obj @ T_base_obj[:3, :3].T + T_base_obj[:3, 3]
+        grasps = [Grasp(pose=Pose.from_matrix(T_base_obj @ g.T_obj_gripper, FRAME_BASE, FRAME_GRIPPER),
+                        width_m=g.width_m, score=found.fitness) for g in obj.grasps]
+        return LocateReply(
+            found=True, reason=found.reason, T_cam_obj=Pose.from_matrix(found.T_cam_obj, FRAME_CAMERA, FRAME_OBJECT),
+            T_base_obj=Pose.from_matrix(T_base_obj, FRAME_BASE, FRAME_OBJECT),
+            fitness=found.fitness, rmse_m=found.inlier_rmse_m, see_through=found.see_through,
+            vote_share=found.vote_share, frames_agreeing=found.frames_agreeing, accepted=found.accepted,
+            grasps=grasps, model=PointCloud(frame=FRAME_BASE, points_m=model), seconds=time.perf_counter() - start,
+            **shown)
+
+
+def check_pixel(frame: RGBD, pixel_uv: tuple[float, float]) -> None:
+    h, w = frame.shape
+    u, v = pixel_uv
+    if not (0 <= u < w and 0 <= v < h):
+        raise BadRequest(f"pixel ({u:g}, {v:g}) is outside the {w}x{h} image", field="pixel_uv")
 
 
 def build(service: Service) -> Vision:

@@ -20,6 +20,10 @@ from services.common.client import call
 from services.common.config import ServiceConfig, client_of
 from services.common.service import Service
 from services.motion.wiring import MotionConfig
+from services.sim.world import scene_specs
+from services.vision.known import ObjectDatabase, model_from_mesh
+from services.vision.known.grasps import axis_grasps
+from services.vision.known.sim_models import mesh_of_spec
 from tests.conftest import REPO, wait_for_token
 from tests.sim.test_sim_service import StateLog
 
@@ -33,12 +37,27 @@ IN_PROCESS = {"vision": vision_wiring, "refine": refine_wiring, "motion": motion
               "orchestrator": orchestrator_wiring}
 
 
+#: The known-object database holds the objects of this seeded scene (their sizes are drawn from the seed).
+KNOWN_SCENE, KNOWN_SEED = ["box_long", "mug"], 3
+
+
 @pytest.fixture(scope="module")
-def services(sim_endpoint, sim):
+def object_db(tmp_path_factory):
+    root = tmp_path_factory.mktemp("objects")
+    db = ObjectDatabase(root)
+    for spec in scene_specs(KNOWN_SEED, KNOWN_SCENE):
+        model = model_from_mesh(mesh_of_spec(spec))
+        db.add(spec.name, model, grasps=axis_grasps(model))
+    return root
+
+
+@pytest.fixture(scope="module")
+def services(sim_endpoint, sim, object_db):
     """Every service but detect in this process (detect runs as its own process, to be killed)."""
     running = []
     for name, wiring in IN_PROCESS.items():
-        config = {"motion": MotionConfig(), "vision": vision_wiring.VisionConfig()}.get(name, ServiceConfig())
+        config = {"motion": MotionConfig(),
+                  "vision": vision_wiring.VisionConfig(object_db=object_db)}.get(name, ServiceConfig())
         service = Service(name, config, client_of(sim_endpoint))
         wiring.build(service)
         running.append(service.start())
@@ -140,6 +159,34 @@ def test_a_veto_switches_to_assisted_control(sim, detect):
     assert reply.path == "b2" and "vetoed" in reply.message
 
 
+def test_known_path_picks_a_named_object_with_its_stored_grasp(sim, detect):
+    scene_and_click(sim, KNOWN_SCENE, seed=KNOWN_SEED)
+    z0 = object_z(sim)
+    events = Events(sim)
+    try:
+        reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name="box_long", auto_confirm=True),
+                     TaskReply, 300)
+    finally:
+        events.close()
+    assert reply.path == "known" and reply.success, reply.message
+    assert [s.stage for s in reply.stages] == ["scan", "locate", "fuse", "refine", "confirm", "execute"]
+    assert object_z(sim) - z0 > 0.05
+    located = [e for _, e in events.items if e.stage == "locate" and e.status == "done"]
+    assert located and located[0].model is not None and located[0].mask is not None and "accepted" in located[0].message
+
+
+def test_a_named_object_that_is_not_where_the_user_points_is_grasped_as_unknown(sim, detect):
+    pixel = scene_and_click(sim, ["box_small"], seed=4)
+    reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name="mug", pixel_uv=pixel, auto_confirm=True),
+                 TaskReply, 300)
+    assert reply.path == "a" and reply.success, reply.message
+    assert [s.stage for s in reply.stages][:3] == ["scan", "locate", "detect"]
+    # Without a pixel the task ends and says why; an unknown name too.
+    for name, text in (("mug", "--at"), ("teapot", "no object 'teapot'")):
+        reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name=name, auto_confirm=True), TaskReply, 300)
+        assert not reply.success and text in reply.message, reply.message
+
+
 def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(sim, detect):
     pixel = scene_and_click(sim, ["box_small"], seed=7)
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)  # so the scan has far to go
@@ -193,6 +240,13 @@ def test_hitl_pick_asks_before_executing_and_a_no_vetoes(sim, sim_endpoint, dete
     call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
     assert "execute this grasp?" in result.stderr
     assert "path b2" in result.stdout and "vetoed" in result.stdout
+
+
+def test_hitl_pick_needs_a_target(sim_endpoint, services):
+    for args, text in ((("pick", "--yes"), "give --at U,V, --object NAME, or both"),
+                       (("pick", "--object", "mug", "--assisted"), "--assisted starts from a pixel")):
+        result = hitl(sim_endpoint, *args)
+        assert result.returncode == 2 and text in result.stderr, result.stderr
 
 
 def test_hitl_status_and_snapshot(sim, sim_endpoint, services, tmp_path):

@@ -311,8 +311,10 @@ def test_teleop_inputs_are_minus_one_zero_or_one():
         codec.decode(pack(env), TeleopInput)
 
 
-def test_a_task_names_exactly_one_target():
-    with pytest.raises(ValueError, match="exactly one"):
-        TaskRequest(pixel_uv=(1.0, 2.0), object_name="mug")
-    with pytest.raises(ValueError, match="exactly one"):
+def test_a_task_names_a_target():
+    with pytest.raises(ValueError, match="give pixel_uv, object_name, or both"):
         TaskRequest()
+    with pytest.raises(ValueError, match="assisted velocity control starts from a pixel"):
+        TaskRequest(object_name="mug", assisted=True)
+    both = TaskRequest(pixel_uv=(1.0, 2.0), object_name="mug")     # the named object, at that pixel
+    assert codec.decode(codec.encode(both), TaskRequest) == both

@@ -1,7 +1,7 @@
 """python -m services.vision.known: manage the known-object database (dissertation sec. 4.3).
 
-    python -m services.vision.known add NAME --mesh FILE [--scale S] [--grasps grasps.json]
-    python -m services.vision.known add NAME --cloud FILE.{ply,pcd,xyz,npy} [--scale S] [--grasps grasps.json]
+    python -m services.vision.known add NAME --mesh FILE [--scale S] [--grasps grasps.json|auto]
+    python -m services.vision.known add NAME --cloud FILE.{ply,pcd,xyz,npy} [--scale S] [--grasps grasps.json|auto]
     python -m services.vision.known list [--json]
     python -m services.vision.known remove NAME
 
@@ -9,7 +9,9 @@
 A mesh is scanned from all around into a model with outward normals; a recorded cloud keeps its
 normals or gets estimated ones. ``--scale`` converts the file's unit to metres (0.001 for mm).
 The grasp file holds ``{"grasps": [{"T_obj_gripper": 4x4, "width_m": w}, ...]}`` in the object's
-frame (the mesh's or cloud's own coordinates, after scaling). Exit status 0 on success, 2 when
+frame (the mesh's or cloud's own coordinates, after scaling); ``--grasps auto`` stores the model's
+principal-axis grasps instead (``grasps.py``). Without grasps, the workflow grasps the located
+model with the universal default grasp. Exit status 0 on success, 2 when
 the input or the database is bad (the message says why).
 """
 from __future__ import annotations
@@ -20,7 +22,11 @@ import sys
 from pathlib import Path
 
 from services.vision.known.database import ObjectDatabase, check_name, default_root, parse_grasps
+from services.vision.known.grasps import axis_grasps
 from services.vision.known.model import KnownObjectError, model_from_cloud, model_from_mesh, read_cloud, read_mesh
+
+#: The ``--grasps`` value that asks for the model's principal-axis grasps.
+AUTO_GRASPS = "auto"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--mesh", type=Path, help="OBJ, STL, PLY, OFF or glTF mesh, sampled by ray casting")
     source.add_argument("--cloud", type=Path, help="recorded cloud of the object: .ply, .pcd, .xyz or .npy (N x 3 or N x 6)")
     add.add_argument("--scale", type=float, default=1.0, help="file units to metres (e.g. 0.001 for mm)")
-    add.add_argument("--grasps", type=Path, help="JSON file of stored grasps (T_obj_gripper, width_m)")
+    add.add_argument("--grasps", help="JSON file of stored grasps (T_obj_gripper, width_m), or 'auto' for the "
+                                      "model's principal-axis grasps")
     add.add_argument("--class-name", default="", help="the segmenter's class for this object (default: NAME)")
     add.add_argument("--force", action="store_true", help="replace an object of the same name")
     lst = sub.add_parser("list", parents=[common], help="list the objects")
@@ -68,9 +75,9 @@ def _add(db: ObjectDatabase, args: argparse.Namespace) -> int:
     if args.name in db and not args.force:
         raise KnownObjectError(f"object {args.name!r} is already in {db.root} (remove it first, or --force)")
     grasps = ()
-    if args.grasps is not None:
+    if args.grasps is not None and args.grasps != AUTO_GRASPS:
         try:
-            doc = json.loads(args.grasps.read_text())
+            doc = json.loads(Path(args.grasps).read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise KnownObjectError(f"{args.grasps}: not readable JSON ({exc})") from None
         grasps = parse_grasps(doc, str(args.grasps))
@@ -79,6 +86,8 @@ def _add(db: ObjectDatabase, args: argparse.Namespace) -> int:
     else:
         points, normals = read_cloud(args.cloud)
         model, source = model_from_cloud(points, normals, args.scale, label=str(args.cloud)), f"cloud:{args.cloud}"
+    if args.grasps == AUTO_GRASPS:
+        grasps = axis_grasps(model)
     obj = db.add(args.name, model, class_name=args.class_name, grasps=grasps, source=source, overwrite=args.force)
     print(f"added {obj.name}: {len(model.points_obj)} model points, {model.diameter_m * 1e3:.0f} mm across, "
           f"{len(obj.grasps)} grasps -> {db.root / obj.name}")

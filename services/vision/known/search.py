@@ -1,0 +1,105 @@
+"""Which segmented instance is the known object? (sec. 4.3: "crop the scene depth image to the object region").
+
+The dissertation's flow recognizes the object first and crops to its region. Here the user names the
+object (``hitl pick --object NAME``) and may point at it:
+
+* with a pixel: the instance the user pointed at (the selection rule of sec. 4.2) is the crop;
+* without one: a learned segmenter may already name the object (instances of the object's
+  ``class_name``); else every instance is a candidate. Candidates whose 3-D extent cannot be the
+  object's (larger than :data:`MAX_EXTENT_REL` of the model's diameter, or smaller than
+  :data:`MIN_EXTENT_REL` of it) are dropped; the rest are ranked by how well the best PPF pose in
+  the first frame explains them (:meth:`KnownObjectLocator.frame_result`), and the burst is located
+  on them in that order until a pose is accepted, at most :data:`MAX_CANDIDATES` of them.
+
+The burst's camera is held still, so the first frame's mask crops every frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from services.vision.frames import RGBD
+from services.vision.known.model import KnownObjectError
+from services.vision.known.pose import KnownObjectLocator, LocateResult
+from services.vision.segmentation import Instance
+from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
+
+#: A candidate's extent (the diagonal of the 5th-95th percentile box of its points, which ignores
+#: the mixed pixels at its edge) may exceed the model's diameter by this factor: depth noise and a
+#: sliver of the support in the mask [choice].
+MAX_EXTENT_REL = 1.3
+#: ... and be this small against it: an object half hidden by another still counts [choice].
+MIN_EXTENT_REL = 0.25
+#: Candidates located over the whole burst before giving up on an accepted pose: each costs about
+#: 0.1-0.4 s on one core [choice].
+MAX_CANDIDATES = 3
+
+
+@dataclass(frozen=True)
+class Search:
+    """The outcome: the located pose and the instance it was found on, or why there is none."""
+
+    result: LocateResult | None
+    instance: Instance | None
+    reason: str = ""
+    candidates: int = 0                   # instances that passed the size test
+
+
+def extent_m(points: np.ndarray) -> float:
+    """The robust size of a cloud: the diagonal of its 5th-95th percentile box."""
+    if len(points) == 0:
+        return 0.0
+    lo, hi = np.percentile(points, [5, 95], axis=0)
+    return float(np.linalg.norm(hi - lo))
+
+
+def find_known_object(locator: KnownObjectLocator, frames: Sequence[RGBD], instances: Sequence[Instance], *,
+                      class_name: str = "", pixel_uv: tuple[float, float] | None = None,
+                      radius_px: float = USER_POINT_RADIUS_PX) -> Search:
+    """Locate ``locator``'s object in the burst, on the instance of ``frames[0]`` chosen as above.
+    A crop that cannot be matched is a result (``Search.reason``), not an error."""
+    if not frames:
+        raise KnownObjectError("locate needs at least one frame")
+    if pixel_uv is not None:
+        chosen = select_at_pixel(instances, pixel_uv, radius_px)
+        if chosen is None:
+            return Search(None, None, f"no object was segmented within {radius_px:g} px of the pixel "
+                                      f"({pixel_uv[0]:g}, {pixel_uv[1]:g})")
+        try:
+            return Search(locator.locate(frames, mask=chosen.mask), chosen, candidates=1)
+        except KnownObjectError as exc:           # the crop has too little depth to match
+            return Search(None, chosen, str(exc), candidates=1)
+
+    named = [i for i in instances if class_name and i.class_name == class_name]
+    pool = named or list(instances)
+    d = locator.diameter_m
+    sized = [i for i in pool if MIN_EXTENT_REL * d <= extent_m(frames[0].points_cam(i.mask)) <= MAX_EXTENT_REL * d]
+    if not sized:
+        return Search(None, None, f"none of the {len(pool)} segmented object(s) is the size of {locator.name} "
+                                  f"({d * 1e3:.0f} mm across)")
+    ranked = []
+    for inst in sized:
+        try:
+            hypothesis = locator.frame_result(0, frames[0], locator.crop(frames[0], mask=inst.mask))
+        except KnownObjectError:                  # too few depth points to match
+            continue
+        if hypothesis is not None:
+            ranked.append((hypothesis.score, inst))
+    if not ranked:
+        return Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
+    ranked.sort(key=lambda pair: -pair[0])
+    best: tuple[LocateResult, Instance] | None = None
+    for _, inst in ranked[:MAX_CANDIDATES]:
+        try:
+            result = locator.locate(frames, mask=inst.mask)
+        except KnownObjectError:
+            continue
+        if result.accepted:
+            return Search(result, inst, candidates=len(sized))
+        if best is None or result.fitness > best[0].fitness:
+            best = (result, inst)
+    if best is None:
+        return Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
+    return Search(best[0], best[1], candidates=len(sized))
