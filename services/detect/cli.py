@@ -3,7 +3,8 @@
 Runs the detector (sec. 5.1) and Algorithm 5.1 (sec. 5.2) on one recorded frame, no service needed,
 and prints the best grasp per direction category. A recording folder holds ``color/NNNNNN.png``
 (8-bit RGB), ``depth/NNNNNN.png`` (16-bit), ``camera.json`` (``fx, fy, cx, cy, width, height,
-depth_scale`` = metres per depth unit) and optionally ``poses.json`` (``T_base_cam`` per frame).
+depth_scale`` = metres per depth unit) and optionally ``poses.json`` (``T_base_cam`` per frame):
+the format of ``services/vision/replay.py``, which reads it.
 
 With poses, grasps are categorized and printed in the base frame, workspace limits applied.
 Without, poses stay in the camera frame and only the main category (top-down, angled-down, side,
@@ -20,20 +21,15 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 from scipy.spatial.transform import Rotation
 
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA
-from schemas.sensing import Intrinsics
 from services.detect.antipodal import AntipodalDetector, Detection
 from services.detect.detector import DetectInputError
 from services.detect.filtering import CategorizedGrasp, FilterResult, filter_grasps, filter_grasps_without_base
-from services.vision.frames import RGBD
+from services.vision.replay import RecordingError, Replay
 from services.common.config import int_pixel_arg
 
-
-class ReplayError(ValueError):
-    """A recording folder that cannot be read as the replay format."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,9 +50,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        frame, number = read_replay_frame(args.replay, args.frame)
+        replay = Replay(args.replay)
+        number = replay.numbers[0] if args.frame is None else args.frame
+        frame = replay.frame(number)
         detection = AntipodalDetector().detect_report(frame, args.at)
-    except (ReplayError, DetectInputError) as exc:
+    except (RecordingError, DetectInputError) as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2
     if frame.T_base_cam is not None:
@@ -114,76 +112,6 @@ def format_table(report: dict) -> str:
         lines.append(f"{g['category']:<16} {g['score']:>6.3f} {g['width_m']:>8.4f}  {g['position_m']}")
     return "\n".join(lines)
 
-
-
-# --- a minimal reader of the replay format -------------------------------------------------------------
-# [temporary] services/vision/replay.py will own this format; this private reader is to be replaced by it.
-
-
-def read_replay_frame(folder: Path, number: int | None = None) -> tuple[RGBD, int]:
-    """Frame ``number`` (default: the first) of a recording folder, and its number."""
-    import cv2
-
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise ReplayError(f"{folder}: not a folder")
-    numbers = sorted(int(p.stem) for p in (folder / "color").glob("*.png") if p.stem.isdigit())
-    if not numbers:
-        raise ReplayError(f"{folder}: no color/NNNNNN.png frames")
-    number = numbers[0] if number is None else number
-    if number not in numbers:
-        raise ReplayError(f"{folder}: no frame {number} (frames {numbers[0]}..{numbers[-1]}, {len(numbers)} in all)")
-    camera = _read_json(folder / "camera.json")
-    try:
-        k = Intrinsics(width_px=int(camera["width"]), height_px=int(camera["height"]), fx_px=float(camera["fx"]),
-                       fy_px=float(camera["fy"]), cx_px=float(camera["cx"]), cy_px=float(camera["cy"]))
-        depth_scale = float(camera["depth_scale"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ReplayError(f"{folder / 'camera.json'}: needs fx, fy, cx, cy, width, height, depth_scale "
-                          f"({exc})") from None
-    if not np.isfinite(depth_scale) or depth_scale <= 0:
-        raise ReplayError(f"{folder / 'camera.json'}: depth_scale must be > 0 metres per unit, got {depth_scale}")
-    name = f"{number:06d}.png"
-    bgr = cv2.imread(str(folder / "color" / name), cv2.IMREAD_COLOR)
-    depth = cv2.imread(str(folder / "depth" / name), cv2.IMREAD_UNCHANGED)
-    if bgr is None or depth is None:
-        raise ReplayError(f"{folder}: color/{name} or depth/{name} is missing or unreadable")
-    if depth.dtype != np.uint16 or depth.ndim != 2:
-        raise ReplayError(f"{folder / 'depth' / name}: expected a 16-bit single-channel PNG, "
-                          f"got {depth.dtype} {depth.shape}")
-    if bgr.shape[:2] != (k.height_px, k.width_px) or depth.shape != (k.height_px, k.width_px):
-        raise ReplayError(f"{folder}: frame {number} is {bgr.shape[1]}x{bgr.shape[0]} (color), "
-                          f"{depth.shape[1]}x{depth.shape[0]} (depth); camera.json says {k.width_px}x{k.height_px}")
-    T_base_cam = _pose_of(folder / "poses.json", number) if (folder / "poses.json").exists() else None
-    return RGBD(color_rgb=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth_m=(depth * depth_scale).astype(np.float32),
-                intrinsics=k, T_base_cam=T_base_cam), number
-
-
-def _pose_of(path: Path, number: int) -> np.ndarray:
-    """T_base_cam of frame ``number``: poses.json is a list indexed by frame number, or an object
-    keyed by the frame number (``"7"`` or ``"000007"``); either may sit under a ``T_base_cam`` key."""
-    doc = _read_json(path)
-    if isinstance(doc, dict) and "T_base_cam" in doc:
-        doc = doc["T_base_cam"]
-    if isinstance(doc, list):
-        entry = doc[number] if 0 <= number < len(doc) else None
-    elif isinstance(doc, dict):
-        entry = doc.get(str(number), doc.get(f"{number:06d}"))
-    else:
-        entry = None
-    if entry is None:
-        raise ReplayError(f"{path}: no T_base_cam for frame {number}")
-    T = np.asarray(entry, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ReplayError(f"{path}: T_base_cam of frame {number} must be a finite 4x4 matrix, got shape {T.shape}")
-    return T
-
-
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ReplayError(f"{path}: {exc}") from None
 
 
 if __name__ == "__main__":

@@ -90,7 +90,7 @@ def test_a_flat_phone_gives_no_grasp_and_a_table_says_so(scenes, capsys):
 
 @pytest.mark.parametrize("args, message", [
     (["--at", "9999,10"], "outside the 640 x 480 image"),
-    (["--at", "10,10", "--frame", "3"], "no frame 3"),
+    (["--at", "10,10", "--frame", "3"], "no frame 000003"),
 ])
 def test_bad_requests_exit_2_with_a_message(scenes, capsys, args, message):
     folder, _ = scenes["bare"]
@@ -103,7 +103,14 @@ def test_bad_recordings_and_arguments(tmp_path, capsys):
     assert code == 2 and "not a folder" in err
     (tmp_path / "color").mkdir()
     code, _, err = run(capsys, "grasps", "--replay", str(tmp_path), "--at", "1,1")
-    assert code == 2 and "no color/NNNNNN.png" in err
+    assert code == 2 and "camera.json: missing" in err
+    (tmp_path / "camera.json").write_text(json.dumps({"fx": 615.0, "fy": 615.0, "cx": 320.0, "cy": 240.0, "width": 640,
+                                                      "height": 480, "depth_scale": DEPTH_SCALE_M}))
+    code, _, err = run(capsys, "grasps", "--replay", str(tmp_path), "--at", "1,1")
+    assert code == 2 and "depth: missing" in err
+    (tmp_path / "depth").mkdir()
+    code, _, err = run(capsys, "grasps", "--replay", str(tmp_path), "--at", "1,1")
+    assert code == 2 and "no NNNNNN.png frames" in err
     with pytest.raises(SystemExit) as exc:
         main(["grasps", "--replay", str(tmp_path), "--at", "one,two"])
     assert exc.value.code == 2 and "U,V as two integers" in capsys.readouterr().err
