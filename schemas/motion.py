@@ -15,6 +15,8 @@ class StageTime(Struct):
 
     stage: str
     seconds: float = Field(ge=0)
+    start_s: float = Field(0.0, ge=0)
+    """When it started, seconds after the task (or the motion) began: stages may overlap."""
 
 
 class ExecuteRequest(Message):

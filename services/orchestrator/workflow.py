@@ -7,9 +7,12 @@
            -> confirm (the user sees initial and refined grasp with collision boxes; a veto goes to b2)
            -> execute (pre-grasp, approach, close, lift)
 
+Locate, detect and segment need only view 0's burst: they run while the arm travels to view
+pose 1 (the "first look"), so that after the scan only fusion and refinement remain.
+
 Every stage publishes ``started`` and ``done``/``failed`` events with its duration on
-``orchestrator/events``; the GUI draws what they carry (mask, grasps, collision boxes). A cancel,
-a veto, or a service that dies mid-stage ends the stage at once and leaves the arm stopped.
+``orchestrator/events``; the GUI draws what they carry (mask, model, grasps, collision boxes). A
+cancel, a veto, or a service that dies mid-stage ends the stage at once and leaves the arm stopped.
 """
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Callable, Iterator
+from typing import Callable, Iterator, TypeVar
 
 import numpy as np
 
@@ -35,6 +38,9 @@ from schemas.sensing import RGBDFrame
 from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, SceneRequest, SegmentReply,
                             SegmentRequest)
 from services.orchestrator.remote import Remote
+
+
+T = TypeVar("T")
 
 
 class Stage(StrEnum):
@@ -72,12 +78,26 @@ class Task:
     answer: threading.Event = field(default_factory=threading.Event)
     accepted: bool = False
     stages: list[StageTime] = field(default_factory=list)
+    """In the order the stages started (the first look runs beside the scan)."""
+    started: float = field(default_factory=time.monotonic)
     path: Path = "none"
     name: str | None = None
     initial: Grasp | None = None
     refined: Grasp | None = None
     failure: HitlError | None = None
     """Set when a service the task needs dies: the running stage ends with it."""
+
+    def record(self, stage: str, start: float, seconds: float) -> None:
+        self.stages.append(StageTime(stage=stage, seconds=seconds, start_s=start - self.started))
+        self.stages.sort(key=lambda s: s.start_s)
+
+
+@dataclass(frozen=True)
+class FirstLook:
+    """What view 0's burst told before the arm reached view 1: a detected grasp, or the segmentation."""
+
+    initial: Grasp | None
+    segmented: SegmentReply | None = None
 
 
 #: The services a task needs; the death of any of them ends the running task at once.
@@ -124,12 +144,12 @@ class Workflow:
             yield extra
         except HitlError as exc:
             seconds = time.monotonic() - start
-            task.stages.append(StageTime(stage=stage, seconds=seconds))
+            task.record(stage, start, seconds)
             self.publish(WorkflowEvent(task_id=task.task_id, stage=stage, status="failed", seconds=seconds,
                                        message=str(exc), path=task.path))
             raise
         seconds = time.monotonic() - start
-        task.stages.append(StageTime(stage=stage, seconds=seconds))
+        task.record(stage, start, seconds)
         self.publish(WorkflowEvent(task_id=task.task_id, stage=stage, status="done", seconds=seconds,
                                    path=task.path, name=task.name, **extra))
 
@@ -150,58 +170,92 @@ class Workflow:
 
     def _run(self, task: Task) -> str:
         request = task.request
-        views, burst = self._scan(task)
-        frame0 = burst[0]
+        pixel = request.pixel_uv
         if request.assisted:
-            return self._assist(task, frame0, request.pixel_uv, "low autonomy mode chosen")
+            views, burst, _ = self._scan(task, None)
+            return self._assist(task, burst[0], pixel, "low autonomy mode chosen")
         if request.object_name is not None:
-            return self._known(task, views, burst)
-        return self._unknown(task, views, burst, request.pixel_uv)
+            views, burst, located = self._scan(task, lambda burst: self._locate(task, burst))
+            return self._known(task, views, burst, located)
+        views, burst, seen = self._scan(task, lambda burst: self._first_look(task, burst, pixel))
+        return self._unknown(task, views, burst, pixel, seen)
 
-    def _unknown(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], pixel) -> str:
+    def _scan(self, task: Task, first_look: Callable[[list[RGBDFrame]], T] | None
+              ) -> tuple[list[RGBDFrame], list[RGBDFrame], T | None]:
+        """Both view poses; a burst at the first (for voting), one frame at the second (for fusion).
+        ``first_look`` runs on the burst while the arm travels to the second view pose (it needs
+        only view 0): detection and segmentation take no time after the scan."""
+        result: dict = {}
+
+        def look(burst: list[RGBDFrame]) -> None:
+            try:
+                result["value"] = first_look(burst)
+            except Exception as exc:             # typed or not, it ends the task: stop the scan too
+                result["error"] = exc
+                task.cancel.set()
+
+        worker = None
+        try:
+            with self._stage(task, Stage.SCAN):
+                self._call(task, keys.MOTION_VIEW, ViewRequest(index=0), self.timeouts.view_s)
+                burst = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=VOTING_FRAMES),
+                                   self.timeouts.capture_s).frames
+                if first_look is not None:
+                    worker = threading.Thread(target=look, args=(burst,), daemon=True, name=f"first-look-{task.task_id}")
+                    worker.start()
+                self._call(task, keys.MOTION_VIEW, ViewRequest(index=1), self.timeouts.view_s)
+                second = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=1), self.timeouts.capture_s).frames
+        except HitlError as exc:
+            task.cancel.set()                    # the first look's calls end at once
+            if worker is not None:
+                worker.join()
+            raise result.get("error") or exc     # a first look that failed stopped the scan: its error tells why
+        if worker is not None:
+            worker.join()
+        if "error" in result:
+            raise result["error"]
+        return [burst[0], second[0]], burst, result.get("value")
+
+    def _first_look(self, task: Task, burst: list[RGBDFrame], pixel) -> FirstLook:
+        """Detect at the pixel of view 0 (sec. 5.1); no grasp: segment the burst (sec. 4.2)."""
+        with self._stage(task, Stage.DETECT) as shown:
+            detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=burst[0], pixel_uv=pixel),
+                                  self.timeouts.detect_s)
+            shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
+        if detected.grasps:
+            return FirstLook(detected.grasps[0])
+        with self._stage(task, Stage.SEGMENT) as shown:
+            seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=burst),
+                                           self.timeouts.segment_s)
+            task.name = seg.name
+            shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
+        return FirstLook(None, seg)
+
+    def _unknown(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], pixel,
+                 seen: FirstLook | None = None) -> str:
         """Paths a, b1 and b2 for the object at ``pixel`` of view 0."""
         frame0 = burst[0]
-        with self._stage(task, Stage.DETECT) as shown:
-            detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=frame0, pixel_uv=pixel), self.timeouts.detect_s)
-            shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
-        mask = None
-        if detected.grasps:
-            task.path, initial = "a", detected.grasps[0]
+        seen = seen or self._first_look(task, burst, pixel)
+        seg = seen.segmented
+        if seen.initial is not None:
+            task.path = "a"
+        elif not seg.found:
+            return self._assist(task, frame0, pixel, "no grasp detected and nothing segmented")
         else:
-            with self._stage(task, Stage.SEGMENT) as shown:
-                seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=burst),
-                                               self.timeouts.segment_s)
-                task.name = seg.name
-                shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
-            if not seg.found:
-                return self._assist(task, frame0, pixel, "no grasp detected and nothing segmented")
-            task.path, initial, mask = "b1", None, seg
+            task.path = "b1"
         with self._stage(task, Stage.FUSE) as shown:
             scene = self._call(task, keys.VISION_SCENE,
-                               SceneRequest(views=views, pixel_uv=pixel, mask=None if mask is None else mask.mask),
+                               SceneRequest(views=views, pixel_uv=pixel, mask=None if seg is None else seg.mask),
                                self.timeouts.fuse_s)
             shown["message"] = f"object {len(scene.object.points_m)} points, scene {len(scene.scene.points_m)}"
         silhouette = None
-        if mask is not None and mask.mask is not None and mask.frame is not None:
-            silhouette = CameraMask(mask=mask.mask.astype(np.uint8), intrinsics=mask.frame.intrinsics,
-                                    T_base_cam=mask.frame.T_base_cam)
+        if seg is not None and seg.mask is not None and seg.frame is not None:
+            silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seg.frame.intrinsics,
+                                    T_base_cam=seg.frame.T_base_cam)
         return self._refine_confirm_execute(task, frame0, pixel, RefineRequest(
-            grasp=initial, object=scene.object, scene=scene.scene, silhouette=silhouette))
+            grasp=seen.initial, object=scene.object, scene=scene.scene, silhouette=silhouette))
 
-    def _scan(self, task: Task) -> tuple[list[RGBDFrame], list[RGBDFrame]]:
-        """Both view poses; a burst at the first (for voting), one frame at the second (for fusion)."""
-        with self._stage(task, Stage.SCAN):
-            self._call(task, keys.MOTION_VIEW, ViewRequest(index=0), self.timeouts.view_s)
-            burst = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=VOTING_FRAMES),
-                               self.timeouts.capture_s).frames
-            self._call(task, keys.MOTION_VIEW, ViewRequest(index=1), self.timeouts.view_s)
-            second = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=1), self.timeouts.capture_s).frames
-        return [burst[0], second[0]], burst
-
-    def _known(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame]) -> str:
-        """The known-object path (sec. 4.3, 7.1): locate, a stored grasp, refined for collisions.
-        A pose the vision service does not accept is a false match the user would reject (sec. 4.3):
-        with a pixel the task goes on as for an unknown object there, else it ends with the reason."""
+    def _locate(self, task: Task, burst: list[RGBDFrame]) -> LocateReply:
         name, pixel = task.request.object_name, task.request.pixel_uv
         task.path, task.name = "known", name
         with self._stage(task, Stage.LOCATE) as shown:
@@ -210,6 +264,13 @@ class Workflow:
             verdict = "accepted" if located.accepted else f"rejected: {located.reason}"
             shown.update(mask=located.mask, model=located.model,
                          message=f"fitness {located.fitness:.2f}, {verdict}" if located.found else located.reason)
+        return located
+
+    def _known(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], located: LocateReply) -> str:
+        """The known-object path (sec. 4.3, 7.1): locate, a stored grasp, refined for collisions.
+        A pose the vision service does not accept is a false match the user would reject (sec. 4.3):
+        with a pixel the task goes on as for an unknown object there, else it ends with the reason."""
+        name, pixel = task.request.object_name, task.request.pixel_uv
         if not (located.found and located.accepted):
             why = located.reason if located.found else f"{name} was not found: {located.reason}"
             if pixel is None:
@@ -254,7 +315,7 @@ class Workflow:
 
     def _confirm(self, task: Task, refined: RefineReply) -> bool:
         if task.request.auto_confirm:
-            task.stages.append(StageTime(stage=Stage.CONFIRM, seconds=0.0))
+            task.record(Stage.CONFIRM, time.monotonic(), 0.0)
             return True
         start = time.monotonic()
         self.publish(WorkflowEvent(task_id=task.task_id, stage=Stage.CONFIRM, status="awaiting_confirm", path=task.path,
@@ -267,7 +328,7 @@ class Workflow:
                 raise Stopped("cancelled while waiting for confirmation")
             if time.monotonic() > deadline:
                 raise Stopped(f"no confirmation within {task.request.confirm_timeout_s:g} s")
-        task.stages.append(StageTime(stage=Stage.CONFIRM, seconds=time.monotonic() - start))
+        task.record(Stage.CONFIRM, start, time.monotonic() - start)
         self.publish(WorkflowEvent(task_id=task.task_id, stage=Stage.CONFIRM, status="done",
                                    seconds=time.monotonic() - start, path=task.path,
                                    message="accepted" if task.accepted else "vetoed"))
