@@ -54,22 +54,11 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from services.common.gripper import GRIPPER, Box, Gripper2F85
+from services.common.support import SupportPlane, fit_support_plane
 from services.detect.detector import GraspCandidate, GraspDetector, check_request, mask_side_px, square_mask
 from services.vision.frames import RGBD
 
 # --- constants that are not worth a config field ----------------------------------------------------
-PLANE_FIT_MAX_POINTS = 20_000
-"""[choice] RANSAC runs on a random subset this large: a table is found as well, 10x faster."""
-PLANE_RANSAC_ITERATIONS = 200
-"""[choice] open3d's default is 100. With 200, a table holding half the points is found with
-probability 1 - (1 - 0.5^3)^200 > 0.999999 (one holding a fifth: 0.8)."""
-SUPPORT_PLANE_TRIES = 3
-"""[choice] planes tried (each time without the previous one's inliers) to find one facing up."""
-SUPPORT_MAX_TILT_DEG = 20.0
-"""[choice] with a camera pose, the support's normal must be within this of the base z axis
-(a tabletop is level; a box side or a wall is not)."""
-MIN_SUPPORT_FRACTION = 0.1
-"""[choice] a support plane holds at least this fraction of the cloud near the click."""
 MIN_COMPONENT_CELLS = 4
 """[choice] connected height-map regions smaller than this (36 mm^2 at 3 mm cells) are sensor
 speckle, not objects."""
@@ -168,18 +157,6 @@ class AntipodalConfig(BaseModel):
 
 
 @dataclass(frozen=True)
-class SupportPlane:
-    """The plane an object stands on, in C: height(p) = normal_cam . p + offset_m, > 0 on the camera side."""
-
-    normal_cam: np.ndarray
-    offset_m: float
-    inlier_fraction: float
-
-    def height_m(self, points_cam: np.ndarray) -> np.ndarray:
-        return points_cam @ self.normal_cam + self.offset_m
-
-
-@dataclass(frozen=True)
 class Detection:
     """What one detection found: the grasps and, when there are none, why."""
 
@@ -195,39 +172,10 @@ class Detection:
 # --- support plane ------------------------------------------------------------------------------------
 
 
-def fit_support_plane(points_cam: np.ndarray, *, distance_m: float, up_cam: np.ndarray | None = None,
-                      seed: int = 0) -> SupportPlane | None:
-    """The largest plane of the cloud (facing up when ``up_cam`` is given), oriented towards the
-    camera; None if no plane holds MIN_SUPPORT_FRACTION of the points."""
-    rng = np.random.default_rng(seed)
-    pts = points_cam if len(points_cam) <= PLANE_FIT_MAX_POINTS else \
-        points_cam[rng.choice(len(points_cam), PLANE_FIT_MAX_POINTS, replace=False)]
-    if len(pts) < 3:
-        return None
-    o3d.utility.random.seed(seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    n_total = len(pts)
-    for _ in range(SUPPORT_PLANE_TRIES):
-        if len(cloud.points) < max(3, MIN_SUPPORT_FRACTION * n_total):
-            return None
-        (a, b, c, d), inliers = cloud.segment_plane(distance_m, 3, PLANE_RANSAC_ITERATIONS)
-        fraction = len(inliers) / n_total
-        if fraction < MIN_SUPPORT_FRACTION:
-            return None
-        normal = np.array([a, b, c]) / np.linalg.norm([a, b, c])
-        offset = d / np.linalg.norm([a, b, c])
-        if offset < 0:                       # the camera (origin of C) is on the support's upper side
-            normal, offset = -normal, -offset
-        if up_cam is None or normal @ up_cam >= math.cos(math.radians(SUPPORT_MAX_TILT_DEG)):
-            return SupportPlane(normal, float(offset), fraction)
-        cloud = cloud.select_by_index(inliers, invert=True)
-    return None
-
-
 def table_frame(support: SupportPlane, origin_cam: np.ndarray) -> np.ndarray:
     """T_cam_table: z = the support normal (up), origin = ``origin_cam`` dropped onto the plane,
     x = the camera's x axis in the plane (any horizontal axis would do)."""
-    z = support.normal_cam
+    z = support.normal
     x = np.array([1.0, 0.0, 0.0]) - z[0] * z
     if np.linalg.norm(x) < 1e-3:             # camera x along the normal: use its y instead
         x = np.array([0.0, 1.0, 0.0]) - z[1] * z
@@ -542,7 +490,7 @@ class AntipodalDetector(GraspDetector):
         scene = scene[np.linalg.norm(scene - click_cam, axis=1) <= self._crop_radius_m()]
 
         up_cam = None if frame.T_base_cam is None else np.asarray(frame.T_base_cam)[2, :3]   # base z in C
-        support = fit_support_plane(scene, distance_m=cfg.plane_distance_m, up_cam=up_cam, seed=cfg.random_seed)
+        support = fit_support_plane(scene, distance_m=cfg.plane_distance_m, up=up_cam, seed=cfg.random_seed)
         if support is None:
             return Detection([], NoGraspReason.NO_SUPPORT, side_px)
         T_cam_table = table_frame(support, click_cam)

@@ -60,7 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if frame.T_base_cam is not None:
         result = filter_grasps(detection.grasps, frame.T_base_cam)
     elif detection.support is not None:
-        result = filter_grasps_without_base(detection.grasps, detection.support.normal_cam)
+        result = filter_grasps_without_base(detection.grasps, detection.support.normal)
     else:
         result = FilterResult(best=[])
     report = to_report(detection, result, number, args.at, has_base=frame.T_base_cam is not None)

@@ -204,3 +204,16 @@ the origin): the pose is returned unchanged with a warning."""
 ROTATION_TOLERANCE = 1e-5
 """[choice] T_base_grasp's rotation must be orthonormal (R^T R = I, det +1) to this tolerance:
 poses from float32 messages are good to about 1e-7."""
+
+# --- the support hidden from the camera (tabletop assumption) -----------------------------------------
+SUPPORT_DISTANCE_M = 0.005
+"""[choice] RANSAC band of the support plane in the scene cloud: 2.5 sigma of the D435's depth noise
+at 0.7 m, the detector's value (services/detect/antipodal.py, plane_distance_m)."""
+
+SUPPORT_FILL_MARGIN_M = 0.08
+"""[choice] The hidden support is filled in this far around the object's footprint: a finger at
+the full 85 mm stroke reaches 42.5 mm plus its 10 mm thickness past the object's centre, and an
+angled approach reaches farther along the table."""
+
+SUPPORT_FILL_SPACING_M = 0.003
+"""[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""

@@ -7,7 +7,8 @@ quality finetuning (6.4.2, Algorithm 6.2) -> the final cloud-based x / y / roll 
 
 Which cloud each step reads: the object cloud for every surface, contact and silhouette; the scene
 (the object's own points in it excluded) for the gripper's collision boxes (the y change); object and
-scene together for what a fingertip could hit beside the object (depth ROI-2/3).
+scene together for what a fingertip could hit beside the object (depth ROI-2/3). The scene gets the
+support plane filled in where the camera saw no table around the object (``support.py``).
 
 The final tuning is a safety check against a noisy silhouette; it is kept when it does not lower the
 quality score or when it leaves fewer points in the collision boxes [choice], so refinement never
@@ -32,6 +33,7 @@ from .inputs import check_camera_mask, check_points, validate
 from .params import MAX_GRASP_TO_OBJECT_M, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M
 from .result import RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
+from .support import hidden_support_points
 
 W = RefinementWarning
 
@@ -63,6 +65,9 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     with timed("validate"):
         inputs = validate(T_base_grasp, object_points_base, scene_points_base, silhouette)
         obj, scene, mask = inputs.object_points_base, inputs.scene_points_base, inputs.silhouette
+    with timed("support"):
+        scene = np.concatenate([scene, hidden_support_points(scene, obj)])
+    with timed("validate"):
         T0 = inputs.T_base_grasp
         if T0 is None:
             T0 = _top_down(obj, mask, gripper)
