@@ -5,7 +5,9 @@ seen from one view over the table; each object's model comes from its generating
 Rows: PPF training per object; PPF matching per frame (the dissertation's rule: under 0.1 s);
 one frame's match plus the scoring of its hypotheses; the voted locate over a 5-frame burst
 (matching, voting, look-alike turns and ICP); the pose error against the ground truth; two-view
-fusion of hand-camera frames (with and without a camera pose off by 9 mm / 1.4 deg).
+fusion of hand-camera frames (with and without a camera pose off by 9 mm / 1.4 deg); locating an
+object by name without a pixel, as the ``vision/locate`` query does (segmentation of the first frame,
+the instance search of ``services/vision/known/search.py``, the burst locate).
 """
 from __future__ import annotations
 
@@ -28,7 +30,9 @@ from services.sim.world import SimWorld
 from services.vision.fusion import fuse_views
 from services.vision.known.model import model_from_mesh
 from services.vision.known.pose import KnownObjectLocator
+from services.vision.known.search import find_known_object
 from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
+from services.vision.segmentation import make_segmenter
 
 SCENE = ["box_long", "mug", "bottle", "banana", "cup", "remote"]
 ROUND = {"bottle", "cup"}        # bodies of revolution: their rotation error counts the axis only
@@ -61,6 +65,8 @@ def main() -> None:
     cv2.setNumThreads(1)
     threadpool_limits(1)
     train, setup, match, frame_total, locate, err_mm, err_deg, accepted = ([] for _ in range(8))
+    by_name_s, by_name_right = [], []
+    segmenter = make_segmenter()
     with SimWorld() as world:
         for seed in SEEDS:
             truth = world.reset(seed, SCENE)
@@ -68,6 +74,9 @@ def main() -> None:
             world.run_until_idle()
             sim_frames = world.capture(5)
             frames = [rgbd_of(f) for f in sim_frames]
+            t0 = time.perf_counter()
+            instances = segmenter.segment(frames[0])
+            segment_s = time.perf_counter() - t0
             for k, spec in enumerate(world.objects):
                 mask = sim_frames[0].instance_ids == k + 1
                 model = model_from_mesh(mesh_of_spec(spec))
@@ -84,6 +93,14 @@ def main() -> None:
                 err_mm.append(dt * 1e3)
                 err_deg.append(dr)
                 accepted.append(result.accepted)
+                # By name, no pixel (the vision/locate query): segmentation, instance search, locate.
+                t0 = time.perf_counter()
+                search = find_known_object(locator, frames, instances)
+                by_name_s.append(segment_s + time.perf_counter() - t0)
+                found = search.result
+                by_name_right.append(found is not None and found.accepted and all(
+                    np.array(pose_error(found.T_base_obj, truth[k].T_base_obj, spec, round_about_z=spec.name in ROUND))
+                    < (0.005, 5.0)))
 
         truth = world.reset(1, ["box_long", "mug", "bottle"])
         center = truth[1].T_base_obj[:3, 3] + (0.0, 0.0, 0.05)
@@ -107,6 +124,9 @@ def main() -> None:
     rows += _stats("PPF matching per frame", match, 1e3, "ms", "< 100 ms per frame (diss. 4.3)")
     rows += _stats("match + 5 hypotheses refined and scored, per frame", frame_total, 1e3, "ms")
     rows += _stats("voted locate over a 5-frame burst", locate, 1e3, "ms")
+    rows += _stats("locate by name, no pixel (segment frame 0 + instance search + locate)", by_name_s, 1e3, "ms")
+    rows.append(row("locate by name found the object within 5 mm and 5 deg, accepted", np.mean(by_name_right),
+                    "fraction", "", n=len(by_name_right)))
     rows.append(row("pose error median", np.median(err_mm), "mm", "issue 6: within 5 mm", n=len(err_mm)))
     rows.append(row("pose error max", np.max(err_mm), "mm", "issue 6: within 5 mm", n=len(err_mm)))
     rows.append(row("pose rotation error median", np.median(err_deg), "deg", "issue 6: within 5 deg", n=len(err_deg)))

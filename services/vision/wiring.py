@@ -128,15 +128,16 @@ class Vision:
         found = search.result
         if found is None:
             return LocateReply(found=False, reason=search.reason, seconds=time.perf_counter() - start, **shown)
+        # ``accepted`` and ``reason`` are the search's: the locator's verdict and the mask coverage.
         T_base_obj = found.T_base_obj               # wire frames always carry T_base_cam
         model = obj.model.points_obj @ T_base_obj[:3, :3].T + T_base_obj[:3, 3]
         grasps = [Grasp(pose=Pose.from_matrix(T_base_obj @ g.T_obj_gripper, FRAME_BASE, FRAME_GRIPPER),
                         width_m=g.width_m, score=found.fitness) for g in obj.grasps]
         return LocateReply(
-            found=True, reason=found.reason, T_cam_obj=Pose.from_matrix(found.T_cam_obj, FRAME_CAMERA, FRAME_OBJECT),
+            found=True, reason=search.reason, T_cam_obj=Pose.from_matrix(found.T_cam_obj, FRAME_CAMERA, FRAME_OBJECT),
             T_base_obj=Pose.from_matrix(T_base_obj, FRAME_BASE, FRAME_OBJECT),
             fitness=found.fitness, rmse_m=found.inlier_rmse_m, see_through=found.see_through,
-            vote_share=found.vote_share, frames_agreeing=found.frames_agreeing, accepted=found.accepted,
+            vote_share=found.vote_share, frames_agreeing=found.frames_agreeing, accepted=search.accepted,
             grasps=grasps, model=PointCloud(frame=FRAME_BASE, points_m=model), seconds=time.perf_counter() - start,
             **shown)
 

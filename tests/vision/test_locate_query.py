@@ -18,7 +18,9 @@ from services.common.service import Service
 from services.sim.world import SimWorld, scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.__main__ import main as known_cli
+from services.vision.frames import RGBD
 from services.vision.known.grasps import axis_grasps
+from services.vision.known.search import MIN_MASK_COVERAGE
 from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
 from services.vision.wiring import VisionConfig, build
 
@@ -136,3 +138,14 @@ def test_the_cli_stores_auto_grasps(tmp_path):
     assert len(ObjectDatabase(tmp_path / "db").get("box").grasps) == 6
     assert known_cli(["add", "box2", "--mesh", str(mesh_file), "--grasps", str(tmp_path / "missing.json"),
                       "--db", str(tmp_path / "db")]) == 2
+
+
+def test_a_large_model_fitted_to_a_small_object_fails_the_coverage_test(scene):
+    frames, ids, truth, specs, root = scene
+    rgbd = [RGBD.from_message(f) for f in frames]
+    mug = ObjectDatabase(root).locator("mug")
+    on_mug = mug.locate(rgbd, mask=ids == 2)
+    assert mug.mask_coverage(rgbd[0], on_mug.T_cam_obj, ids == 2) > MIN_MASK_COVERAGE + 0.2
+    # The mug's model on the banana's crop: the crop lies on the model, but most of the model is elsewhere.
+    on_banana = mug.locate(rgbd, mask=ids == 3)
+    assert mug.mask_coverage(rgbd[0], on_banana.T_cam_obj, ids == 3) < MIN_MASK_COVERAGE

@@ -316,6 +316,26 @@ class KnownObjectLocator:
     def see_through(self, frame: RGBD, T_cam_obj: np.ndarray, coarse: bool = False) -> float:
         """Fraction of the posed model's camera-facing points (with a depth reading at their pixel)
         behind which the camera measured more than SEE_THROUGH_MARGIN_M farther."""
+        u, v, z_model = self._facing_pixels(frame, T_cam_obj, coarse)
+        measured = frame.depth_m[v, u]
+        counted = measured > 0
+        if not counted.any():
+            return 0.0
+        return float(np.mean(measured[counted] > z_model[counted] + SEE_THROUGH_MARGIN_M))
+
+    def mask_coverage(self, frame: RGBD, T_cam_obj: np.ndarray, mask: np.ndarray) -> float:
+        """Fraction of the posed model's camera-facing, unoccluded points (nothing measured more than
+        SEE_THROUGH_MARGIN_M in front of them) whose pixel lies in ``mask``: low when the model is
+        larger than the crop it was matched to, and fits only a part of it to another object."""
+        u, v, z_model = self._facing_pixels(frame, T_cam_obj, coarse=True)
+        measured = frame.depth_m[v, u]
+        unoccluded = (measured == 0) | (measured > z_model - SEE_THROUGH_MARGIN_M)
+        if not unoccluded.any():
+            return 0.0
+        return float(np.mean(mask[v[unoccluded], u[unoccluded]]))
+
+    def _facing_pixels(self, frame: RGBD, T_cam_obj: np.ndarray, coarse: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, v, z) of the posed model's points that face the camera and project into the image."""
         model = self._coarse_model if coarse else self._fine_model
         R, t = T_cam_obj[:3, :3], T_cam_obj[:3, 3]
         p = np.asarray(model.points) @ R.T + t
@@ -329,12 +349,7 @@ class KnownObjectLocator:
         v = np.round(p[:, 1] * k.fy_px / p[:, 2] + k.cy_px).astype(int)
         h, w = frame.shape
         inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        measured = frame.depth_m[v[inside], u[inside]]
-        z_model = p[inside, 2]
-        counted = measured > 0
-        if not counted.any():
-            return 0.0
-        return float(np.mean(measured[counted] > z_model[counted] + SEE_THROUGH_MARGIN_M))
+        return u[inside], v[inside], p[inside, 2]
 
     def surface_distance(self, T_a: np.ndarray, T_b: np.ndarray) -> float:
         """ADD-S: mean distance from the model's surface points posed by T_a to the model posed by T_b."""

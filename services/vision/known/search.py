@@ -8,8 +8,14 @@ object (``hitl pick --object NAME``) and may point at it:
   ``class_name``); else every instance is a candidate. Candidates whose 3-D extent cannot be the
   object's (larger than :data:`MAX_EXTENT_REL` of the model's diameter, or smaller than
   :data:`MIN_EXTENT_REL` of it) are dropped; the rest are ranked by how well the best PPF pose in
-  the first frame explains them (:meth:`KnownObjectLocator.frame_result`), and the burst is located
-  on them in that order until a pose is accepted, at most :data:`MAX_CANDIDATES` of them.
+  the first frame explains them (:meth:`KnownObjectLocator.frame_result`) times the share of the
+  posed model's visible surface that falls on their mask (:meth:`KnownObjectLocator.mask_coverage`),
+  and the burst is located on them in that order until a pose is accepted, at most
+  :data:`MAX_CANDIDATES` of them.
+
+A pose is accepted when the locator accepts it and the coverage is at least
+:data:`MIN_MASK_COVERAGE`: the locator's fitness only asks whether the crop lies on the model, not
+whether the model is all there.
 
 The burst's camera is held still, so the first frame's mask crops every frame.
 """
@@ -19,6 +25,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy import ndimage
 
 from services.vision.frames import RGBD
 from services.vision.known.model import KnownObjectError
@@ -32,6 +39,12 @@ from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
 MAX_EXTENT_REL = 1.3
 #: ... and be this small against it: an object half hidden by another still counts [choice].
 MIN_EXTENT_REL = 0.25
+#: The least share of the posed model's visible surface that must fall on the instance's mask: a
+#: large model fitted to a small object explains every crop point (fitness 1) with a fraction of
+#: its surface, the rest over the table or a neighbour [choice].
+MIN_MASK_COVERAGE = 0.6
+#: Pixels the mask is grown by before the coverage test (mask edges, model-to-sensor offsets) [choice].
+MASK_GROWTH_PX = 3
 #: Candidates located over the whole burst before giving up on an accepted pose: each costs about
 #: 0.1-0.4 s on one core [choice].
 MAX_CANDIDATES = 3
@@ -39,12 +52,18 @@ MAX_CANDIDATES = 3
 
 @dataclass(frozen=True)
 class Search:
-    """The outcome: the located pose and the instance it was found on, or why there is none."""
+    """The outcome: the located pose and the instance it was found on, or why there is none.
+    ``accepted`` is the locator's verdict and the coverage test together; ``reason`` says why not."""
 
     result: LocateResult | None
     instance: Instance | None
     reason: str = ""
     candidates: int = 0                   # instances that passed the size test
+    coverage: float = 0.0                 # LocateResult pose's mask coverage (KnownObjectLocator.mask_coverage)
+
+    @property
+    def accepted(self) -> bool:
+        return self.result is not None and self.result.accepted and self.coverage >= MIN_MASK_COVERAGE
 
 
 def extent_m(points: np.ndarray) -> float:
@@ -67,10 +86,8 @@ def find_known_object(locator: KnownObjectLocator, frames: Sequence[RGBD], insta
         if chosen is None:
             return Search(None, None, f"no object was segmented within {radius_px:g} px of the pixel "
                                       f"({pixel_uv[0]:g}, {pixel_uv[1]:g})")
-        try:
-            return Search(locator.locate(frames, mask=chosen.mask), chosen, candidates=1)
-        except KnownObjectError as exc:           # the crop has too little depth to match
-            return Search(None, chosen, str(exc), candidates=1)
+        return _located(locator, frames, chosen, 1) or Search(
+            None, chosen, f"the object at the pixel has too little depth to match {locator.name}", 1)
 
     named = [i for i in instances if class_name and i.class_name == class_name]
     pool = named or list(instances)
@@ -86,20 +103,39 @@ def find_known_object(locator: KnownObjectLocator, frames: Sequence[RGBD], insta
         except KnownObjectError:                  # too few depth points to match
             continue
         if hypothesis is not None:
-            ranked.append((hypothesis.score, inst))
-    if not ranked:
-        return Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
+            coverage = locator.mask_coverage(frames[0], hypothesis.T_cam_obj, _grown(inst.mask))
+            ranked.append((hypothesis.score * coverage, inst))
     ranked.sort(key=lambda pair: -pair[0])
-    best: tuple[LocateResult, Instance] | None = None
+    best = None
     for _, inst in ranked[:MAX_CANDIDATES]:
-        try:
-            result = locator.locate(frames, mask=inst.mask)
-        except KnownObjectError:
+        search = _located(locator, frames, inst, len(sized))
+        if search is None:
             continue
-        if result.accepted:
-            return Search(result, inst, candidates=len(sized))
-        if best is None or result.fitness > best[0].fitness:
-            best = (result, inst)
-    if best is None:
-        return Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
-    return Search(best[0], best[1], candidates=len(sized))
+        if search.accepted:
+            return search
+        if best is None or _quality(search) > _quality(best):
+            best = search
+    return best or Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
+
+
+def _located(locator: KnownObjectLocator, frames: Sequence[RGBD], inst: Instance, candidates: int) -> Search | None:
+    """The burst located on ``inst``'s mask, with the coverage test; None if the crop cannot be matched."""
+    try:
+        result = locator.locate(frames, mask=inst.mask)
+    except KnownObjectError:
+        return None
+    coverage = locator.mask_coverage(frames[0], result.T_cam_obj, _grown(inst.mask))
+    reasons = [result.reason] if result.reason else []
+    if coverage < MIN_MASK_COVERAGE:
+        reasons.append(f"only {coverage:.0%} of the model's visible surface falls on the object's mask "
+                       f"(< {MIN_MASK_COVERAGE:.0%}): it is not this object, or not all of it is seen")
+    return Search(result, inst, "; ".join(reasons), candidates, coverage)
+
+
+def _quality(search: Search) -> float:
+    return search.result.fitness * (1 - search.result.see_through) * search.coverage
+
+
+def _grown(mask: np.ndarray) -> np.ndarray:
+    """The mask grown by MASK_GROWTH_PX: a posed model's rim may fall just outside a tight mask."""
+    return ndimage.binary_dilation(mask, iterations=MASK_GROWTH_PX)
