@@ -48,6 +48,7 @@ class Stage(StrEnum):
     LOCATE = "locate"
     DETECT = "detect"
     SEGMENT = "segment"
+    PREPARE = "prepare"     # view 0's cloud processed for fusion while the arm moves on
     FUSE = "fuse"
     REFINE = "refine"
     CONFIRM = "confirm"
@@ -223,13 +224,27 @@ class Workflow:
                                   self.timeouts.detect_s)
             shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
         if detected.grasps:
+            self._prepare(task, burst[0], pixel)
             return FirstLook(detected.grasps[0])
         with self._stage(task, Stage.SEGMENT) as shown:
             seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=burst),
                                            self.timeouts.segment_s)
             task.name = seg.name
             shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
+        if seg.found:
+            self._prepare(task, burst[0], pixel)
         return FirstLook(None, seg)
+
+    def _prepare(self, task: Task, frame0: RGBDFrame, pixel) -> None:
+        """View 0 alone through ``vision/scene``: the vision service keeps its processed cloud, and
+        the fusion after the scan only processes view 1. What fails here fails again in the fuse
+        stage, which reports it."""
+        with self._stage(task, Stage.PREPARE) as shown:
+            try:
+                self._call(task, keys.VISION_SCENE, SceneRequest(views=[frame0], pixel_uv=pixel), self.timeouts.fuse_s)
+                shown["message"] = "view 0's cloud is ready for fusion"
+            except (BadRequest, NotFound) as exc:
+                shown["message"] = f"view 0 alone: {exc}"
 
     def _unknown(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], pixel,
                  seen: FirstLook | None = None) -> str:
@@ -264,6 +279,8 @@ class Workflow:
             verdict = "accepted" if located.accepted else f"rejected: {located.reason}"
             shown.update(mask=located.mask, model=located.model,
                          message=f"fitness {located.fitness:.2f}, {verdict}" if located.found else located.reason)
+        if located.found and located.accepted and located.model is not None:
+            self._prepare(task, burst[0], known_pixel(located, burst[0]))
         return located
 
     def _known(self, task: Task, views: list[RGBDFrame], burst: list[RGBDFrame], located: LocateReply) -> str:
@@ -279,9 +296,7 @@ class Workflow:
             return self._unknown(task, views, burst, pixel)
         if located.T_base_obj is None or located.model.frame != FRAME_BASE:
             raise BadRequest("the vision service located the object without the camera's pose in the base frame")
-        model = located.model.points_m.astype(np.float64)
-        if pixel is None:
-            pixel = project(burst[0], model.mean(axis=0))
+        pixel = known_pixel(located, burst[0])        # the crop centre on the object, as prepared
         with self._stage(task, Stage.FUSE) as shown:
             scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=views, pixel_uv=pixel, mask=located.mask),
                                self.timeouts.fuse_s)
@@ -361,6 +376,11 @@ class Workflow:
         task.cancel.set()
         self._stop_arm()
         return task.task_id
+
+
+def known_pixel(located: LocateReply, frame0: RGBDFrame) -> tuple[float, float]:
+    """Where view 0 sees the located model's centroid: the selected pixel of a task given by name."""
+    return project(frame0, located.model.points_m.astype(np.float64).mean(axis=0))
 
 
 def approach_rise(grasp: Grasp) -> float:

@@ -27,6 +27,9 @@ points. Bad input raises :class:`FusionError`.
 """
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -89,6 +92,40 @@ MIN_VIEW_POINTS = 100
 """A view with fewer points than this in the crop is refused: it holds no surface worth fusing."""
 
 
+class ViewCache:
+    """The last few views' processed crops (step 3 above), keyed by the frame's content, the crop
+    centre, radius and voxel: a view prepared while the arm moves on (``vision/scene`` with view 0
+    alone) is not processed again when both views are fused. Entries are copied in and out."""
+
+    def __init__(self, size: int = 4):
+        self.size = size
+        self._entries: OrderedDict[tuple, o3d.geometry.PointCloud] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+
+    @staticmethod
+    def key(frame: RGBD, center: np.ndarray, radius: float, voxel_m: float) -> tuple:
+        digest = hashlib.blake2b(digest_size=16)
+        for part in (frame.depth_m, frame.color_rgb, np.asarray(frame.T_base_cam, dtype=np.float64)):
+            digest.update(np.ascontiguousarray(part).tobytes())
+        return digest.hexdigest(), tuple(np.round(center, 6)), float(radius), float(voxel_m)
+
+    def view(self, frame: RGBD, center: np.ndarray, radius: float, voxel_m: float, index: int) -> o3d.geometry.PointCloud:
+        key = self.key(frame, center, radius, voxel_m)
+        with self._lock:
+            cached = self._entries.get(key)
+            if cached is not None:
+                self._entries.move_to_end(key)
+                self.hits += 1
+                return o3d.geometry.PointCloud(cached)
+        view = _view_cloud(frame, center, radius, voxel_m, index)
+        with self._lock:
+            self._entries[key] = o3d.geometry.PointCloud(view)
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
+        return view
+
+
 class FusionError(ValueError):
     """Bad input to the fusion: no frames, a frame without camera pose, an empty crop, bad masks."""
 
@@ -123,10 +160,11 @@ class FusedCloud:
 
 def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
                masks: Sequence[np.ndarray | None] | None = None, crop_radius_m: float = CROP_RADIUS_M,
-               voxel_m: float = VOXEL_M, align: bool = True) -> FusedCloud:
+               voxel_m: float = VOXEL_M, align: bool = True, cache: ViewCache | None = None) -> FusedCloud:
     """Fuse the views' clouds around ``center_base`` (the selected point in B, metres).
 
     ``masks``: per frame an (H, W) object mask or None; the object's points are returned apart too.
+    ``cache``: processed views to reuse and keep (the result is the same with or without).
     """
     frames = list(frames)
     if not frames:
@@ -146,7 +184,8 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     for i, (frame, mask) in enumerate(zip(frames, masks)):
         if frame.T_base_cam is None:
             raise FusionError(f"frame {i} has no camera pose (T_base_cam): its points cannot be placed in B")
-        views.append(_view_cloud(frame, center, crop_radius_m, voxel_m, i))
+        views.append(cache.view(frame, center, crop_radius_m, voxel_m, i) if cache is not None
+                     else _view_cloud(frame, center, crop_radius_m, voxel_m, i))
         objects.append(_object_points(frame, mask, center, crop_radius_m, i) if mask is not None else None)
 
     T_base_cam = [np.asarray(frames[0].T_base_cam, dtype=np.float64)]

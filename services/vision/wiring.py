@@ -2,6 +2,7 @@
 sec. 4.3) and ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3)."""
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from services.common.client import call
 from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.vision.frames import RGBD
-from services.vision.fusion import FusionError, fuse_views
+from services.vision.fusion import FusionError, ViewCache, fuse_views
 from services.vision.known import ObjectDatabase
 from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
@@ -52,14 +53,14 @@ def selected_point(frame: RGBD, pixel_uv: tuple[float, float]) -> np.ndarray:
     return frame.T_base_cam[:3, :3] @ p_cam + frame.T_base_cam[:3, 3]
 
 
-def scene(request: SceneRequest) -> SceneReply:
+def scene(request: SceneRequest, cache: ViewCache | None = None) -> SceneReply:
     frames = [RGBD.from_message(f) for f in request.views]
     if request.mask is not None and request.mask.shape != frames[0].shape:
         raise BadRequest(f"mask shape {request.mask.shape} differs from the image's {frames[0].shape}", field="mask")
     point = selected_point(frames[0], request.pixel_uv)
     masks = [request.mask] + [None] * (len(frames) - 1) if request.mask is not None else None
     try:
-        fused = fuse_views(frames, point, masks=masks)
+        fused = fuse_views(frames, point, masks=masks, cache=cache)
         obj = fused.object_points_base if fused.object_points_base is not None else object_points_near(fused.points_base, point)
     except FusionError as exc:
         raise BadRequest(str(exc)) from None
@@ -87,7 +88,8 @@ class Vision:
         self.segmenter = make_segmenter(config.segmenter)
         self.objects = ObjectDatabase(config.object_db)
         service.query(keys.VISION_SEGMENT, self.segment)
-        service.query(keys.VISION_SCENE, scene)
+        self.views = ViewCache()
+        service.query(keys.VISION_SCENE, functools.partial(scene, cache=self.views))
         service.query(keys.VISION_LOCATE, self.locate)
 
     def _burst(self, given: list[RGBDFrame], n_frames: int) -> list[RGBDFrame]:

@@ -119,7 +119,7 @@ def test_path_a_picks_a_box(sim, detect):
     finally:
         events.close()
     assert reply.path == "a" and reply.success, reply.message
-    assert [s.stage for s in reply.stages] == ["scan", "detect", "fuse", "refine", "confirm", "execute"]
+    assert [s.stage for s in reply.stages] == ["scan", "detect", "prepare", "fuse", "refine", "confirm", "execute"]
     assert object_z(sim) - z0 > 0.05
     refined = [e for _, e in events.items if e.stage == "refine" and e.status == "done"]
     assert refined and refined[0].refined is not None and len(refined[0].boxes_refined) == 4
@@ -130,7 +130,8 @@ def test_path_b1_picks_a_phone_lying_flat(sim, detect):
     z0 = object_z(sim)
     reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)
     assert reply.path == "b1" and reply.success, reply.message
-    assert [s.stage for s in reply.stages] == ["scan", "detect", "segment", "fuse", "refine", "confirm", "execute"]
+    assert [s.stage for s in reply.stages] == ["scan", "detect", "segment", "prepare", "fuse", "refine",
+                                                 "confirm", "execute"]
     assert object_z(sim) - z0 > 0.05
 
 
@@ -169,7 +170,7 @@ def test_known_path_picks_a_named_object_with_its_stored_grasp(sim, detect):
     finally:
         events.close()
     assert reply.path == "known" and reply.success, reply.message
-    assert [s.stage for s in reply.stages] == ["scan", "locate", "fuse", "refine", "confirm", "execute"]
+    assert [s.stage for s in reply.stages] == ["scan", "locate", "prepare", "fuse", "refine", "confirm", "execute"]
     assert object_z(sim) - z0 > 0.05
     located = [e for _, e in events.items if e.stage == "locate" and e.status == "done"]
     assert located and located[0].model is not None and located[0].mask is not None and "accepted" in located[0].message

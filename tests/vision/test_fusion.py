@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.world import SimWorld
-from services.vision.fusion import CROP_RADIUS_M, FusionError, fuse_views
+from services.vision.fusion import CROP_RADIUS_M, FusionError, ViewCache, fuse_views
 from services.vision.known.sim_models import look_at, mesh_of_spec, rgbd_of
 
 SCENE = ["box_long", "mug", "bottle"]
@@ -100,3 +100,17 @@ def test_bad_input_gets_a_fusion_error(views):
         fuse_views(frames[:1], center, masks=[np.ones((4, 4), bool)])
     with pytest.raises(FusionError, match="voxel"):
         fuse_views(frames, center, voxel_m=0.0)
+
+
+def test_a_cached_view_gives_the_same_fusion(views):
+    frames, masks, surface, center = views
+    cache = ViewCache()
+    fuse_views(frames[:1], center, cache=cache)                  # view 0 prepared alone
+    fused = fuse_views(frames, center, masks=masks, cache=cache)
+    assert cache.hits == 1
+    plain = fuse_views(frames, center, masks=masks)
+    np.testing.assert_array_equal(fused.points_base, plain.points_base)
+    np.testing.assert_array_equal(fused.object_points_base, plain.object_points_base)
+    # Another centre is another crop: no hit.
+    fuse_views(frames, np.asarray(center) + 0.01, cache=cache)
+    assert cache.hits == 1
