@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.refine.refinement import synthetic
-from services.refine.refinement.params import SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
-from services.refine.refinement.support import hidden_support_points
+from services.common.gripper import GRIPPER
+from services.refine.refinement import refine_grasp, synthetic
+from services.refine.refinement.params import SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M, SUPPORT_TOLERANCE_M
+from services.refine.refinement.support import below_support_m, hidden_support_points, object_support
+
+
+def filled_in(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    return hidden_support_points(scene, obj, object_support(scene, obj))
 
 
 def shadowed(scene: np.ndarray, obj: np.ndarray, margin_m: float) -> np.ndarray:
@@ -20,7 +25,7 @@ def shadowed(scene: np.ndarray, obj: np.ndarray, margin_m: float) -> np.ndarray:
 def test_the_hidden_table_is_filled_in_on_its_plane_and_only_there():
     obj, scene = synthetic.box_on_table(seed=1)
     scene = shadowed(scene, obj, 0.03)
-    filled = hidden_support_points(scene, obj)
+    filled = filled_in(scene, obj)
     assert len(filled) > 100
     assert np.abs(filled[:, 2]).max() < 0.002                         # on the table (z = 0, 1 mm noise)
     lo, hi = obj[:, :2].min(axis=0), obj[:, :2].max(axis=0)
@@ -36,7 +41,21 @@ def test_the_hidden_table_is_filled_in_on_its_plane_and_only_there():
 def test_nothing_is_filled_without_a_support_under_the_object():
     obj, scene = synthetic.box_on_table(seed=1)
     no_table = scene[scene[:, 2] > 0.004]
-    assert len(hidden_support_points(no_table, obj)) == 0
+    assert len(filled_in(no_table, obj)) == 0
     lifted = obj + (0.0, 0.0, -0.2)                                   # the "object" below the plane
-    assert len(hidden_support_points(scene, lifted)) == 0
-    assert len(hidden_support_points(np.zeros((0, 3)), obj)) == 0
+    assert len(filled_in(scene, lifted)) == 0
+    assert len(filled_in(np.zeros((0, 3)), obj)) == 0
+
+
+def test_a_refined_pose_that_dips_into_the_support_backs_off_to_a_clear_stage():
+    # A 15 mm box: the depth stage stops the fingertips at the table, the finetuning then tilts
+    # the pose 3 mm into it (measured); the depth stage's pose is returned instead.
+    obj, scene = synthetic.box_on_table(seed=3, size_m=(0.05, 0.04, 0.015))
+    support = object_support(scene, obj)
+    assert support is not None and abs(support.normal[2]) > 0.99
+    T = synthetic.top_down((0.5, 0.0, 0.015 + GRIPPER.fingertip_z_m), closing_xy=(0.0, 1.0))
+    result = refine_grasp(T, obj, scene)
+    assert "backed_off" in result.warnings and "collision" not in result.warnings
+    assert below_support_m(result.stage_poses["finetune"], support) > SUPPORT_TOLERANCE_M
+    assert below_support_m(result.T_base_refined, support) <= SUPPORT_TOLERANCE_M
+    np.testing.assert_array_equal(result.T_base_refined, result.stage_poses["depth"])

@@ -217,3 +217,7 @@ angled approach reaches farther along the table."""
 
 SUPPORT_FILL_SPACING_M = 0.003
 """[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""
+
+SUPPORT_TOLERANCE_M = 0.001
+"""[choice] How far a gripper box may dip below the fitted support before the pose counts as in
+collision: the simulated driver's own limit (services/sim/world.py, table_clearance_m)."""

@@ -30,10 +30,10 @@ from .direction import refine_direction
 from .finetune import FinetuneResult, QualityReport, finetune, pose_in_plane, reports
 from .geometry import to_frame
 from .inputs import check_camera_mask, check_points, validate
-from .params import MAX_GRASP_TO_OBJECT_M, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M
+from .params import MAX_GRASP_TO_OBJECT_M, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, SUPPORT_TOLERANCE_M
 from .result import RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
-from .support import hidden_support_points
+from .support import below_support_m, hidden_support_points, object_support
 
 W = RefinementWarning
 
@@ -66,7 +66,8 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         inputs = validate(T_base_grasp, object_points_base, scene_points_base, silhouette)
         obj, scene, mask = inputs.object_points_base, inputs.scene_points_base, inputs.silhouette
     with timed("support"):
-        scene = np.concatenate([scene, hidden_support_points(scene, obj)])
+        support = object_support(scene, obj)
+        scene = np.concatenate([scene, hidden_support_points(scene, obj, support)])
     with timed("validate"):
         T0 = inputs.T_base_grasp
         if T0 is None:
@@ -131,12 +132,29 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
                 n_fine = collision_points(T_fine, colliders, gripper)
                 if n_collide >= n_fine:  # lower score, no collision removed: keep the finetuned pose
                     T_final, q_after, n_collide, kept = T_fine, q_fine, n_fine, False
-    if n_collide:
+        poses = {"initial": T0, "direction": direction.T_base_grasp, "coarse": coarse.T_base_grasp,
+                 "depth": T_depth, "finetune": T_fine, "final": T_final}
+
+        def clear(T: np.ndarray) -> bool:
+            return collision_points(T, colliders, gripper) == 0 and \
+                below_support_m(T, support, gripper) <= SUPPORT_TOLERANCE_M
+
+        if not clear(T_final):
+            # [choice] A refined pose in collision is worth less than an earlier one without: the
+            # latest stage pose that is clear is returned instead (finetuning and the final tuning
+            # move in the grasp plane and know nothing of the table).
+            backed = next((poses[stage] for stage in ("finetune", "depth", "coarse", "direction", "initial")
+                           if clear(poses[stage])), None)
+            if backed is not None:
+                T_final, kept = backed, False
+                n_collide = 0
+                q_after = _plane_reports(sil, [T_final], gripper)[0] if sil is not None else None
+                warnings.append(W.BACKED_OFF)
+                poses["final"] = T_final
+    if n_collide or below_support_m(T_final, support, gripper) > SUPPORT_TOLERANCE_M:
         warnings.append(W.COLLISION)
 
     timings["total"] = time.perf_counter() - start
-    poses = {"initial": T0, "direction": direction.T_base_grasp, "coarse": coarse.T_base_grasp,
-             "depth": T_depth, "finetune": T_fine, "final": T_final}
     return RefinementResult(T_final, poses, q_before, q_after, tuple(warnings), timings, n_collide, kept,
                             direction, coarse, depth, fine, final, sil, sil_before)
 

@@ -45,7 +45,10 @@ class RefinementWarning(StrEnum):
     """Algorithm 6.2 found no pose scoring above 0.95 ("warn the user about the possibility of
     low-quality grasp pose")."""
     COLLISION = "collision"
-    """Points remain inside the refined pose's finger, housing or forearm boxes."""
+    """Points remain inside the refined pose's finger, housing or forearm boxes, or they dip below
+    the support plane."""
+    BACKED_OFF = "backed_off"
+    """The refined pose collided; the latest stage pose that does not is returned instead."""
 
 
 @dataclass(frozen=True)

@@ -12,17 +12,34 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from services.common.support import fit_support_plane
+from services.common.gripper import GRIPPER, Gripper2F85
+from services.common.support import SupportPlane, fit_support_plane
 
 from .params import SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
 
 UP_BASE = np.array([0.0, 0.0, 1.0])
 
 
-def hidden_support_points(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:
-    """(K, 3) points in B on the support plane where the scene shows none, around the object."""
+def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
+    """The plane (in B) the object stands on: the scene's largest upward plane, with the object above it."""
     plane = fit_support_plane(scene, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE) if len(scene) else None
     if plane is None or np.median(plane.height_m(obj)) <= SUPPORT_DISTANCE_M:
+        return None
+    return plane
+
+
+def below_support_m(T_base_grasp: np.ndarray, plane: SupportPlane | None, gripper: Gripper2F85 = GRIPPER) -> float:
+    """How far the pose's finger, housing and forearm boxes reach below the support (0 when they do not)."""
+    if plane is None:
+        return 0.0
+    R, t = T_base_grasp[:3, :3], T_base_grasp[:3, 3]
+    lowest = min(float(plane.height_m(box.corners() @ R.T + t).min()) for box in gripper.collision_boxes().values())
+    return max(0.0, -lowest)
+
+
+def hidden_support_points(scene: np.ndarray, obj: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
+    """(K, 3) points in B on the support ``plane`` where the scene shows none, around the object."""
+    if plane is None:
         return np.zeros((0, 3))
     lo = obj[:, :2].min(axis=0) - SUPPORT_FILL_MARGIN_M
     hi = obj[:, :2].max(axis=0) + SUPPORT_FILL_MARGIN_M
