@@ -31,7 +31,7 @@ TRIALS_PER_SCENE = 25
 WARMUP = 3
 GOAL_MS = 50.0
 ANCHOR = "diss. 0.2-0.4 s refinement + 0.1-1.4 s silhouette"
-STAGES = ("validate", "obstacles", "quality_before", "direction", "coarse", "depth", "silhouette", "finetune",
+STAGES = ("validate", "support", "obstacles", "quality_before", "direction", "coarse", "depth", "silhouette", "finetune",
           "final_tuning", "total")
 
 
