@@ -5,7 +5,7 @@ scenes the user's click (the centre of an object in view 0, from ground truth) s
 auto-confirm. Reported per stage, median over the picks: the click-to-refined-grasp latency is the
 wall time from the end of the scan to the refined grasp (the scan itself is the arm travelling
 between the two view poses at 0.25 m/s; detect and segment run during it, on view 0's burst), the
-planning compute summed over detect, segment, fuse and refine, and the whole pick. Anchors: 0.36-1.35 s of planning in
+planning compute summed over detect, segment, prepare, fuse and refine, and the whole pick. Anchors: 0.36-1.35 s of planning in
 the dissertation; goal 300 ms or less on 2 cores (issue 7).
 """
 from __future__ import annotations
@@ -43,7 +43,7 @@ SCENES = [(["box_small", "mug"], 4), (["box_long", "can"], 5), (["bottle_small",
 #: Known-object picks: the database holds these scenes' objects (sizes drawn from the seed), the
 #: task names object 1 without a pixel.
 KNOWN_SCENES = [(["box_long", "mug"], 3), (["box_cube", "can"], 12)]
-PLANNING_STAGES = ("detect", "segment", "fuse", "refine")
+PLANNING_STAGES = ("detect", "segment", "prepare", "fuse", "refine")
 
 
 def main() -> None:
@@ -83,7 +83,7 @@ def main() -> None:
                     "goal <= 300 ms; diss. 360-1350 ms"))
     rows.append(row("click-to-refined-grasp after the scan, max", np.nanmax(after_scan) * 1e3, "ms", ""))
     planning = [sum(s.seconds for s in reply.stages if s.stage in PLANNING_STAGES) for reply, _ in replies]
-    rows.append(row("planning compute (detect + segment + fuse + refine, summed), median", np.median(planning) * 1e3,
+    rows.append(row("planning compute (detect + segment + prepare + fuse + refine, summed), median", np.median(planning) * 1e3,
                     "ms", "diss. 360-1350 ms"))
     rows.append(row("whole pick, median", np.median([t for _, t in replies]), "s", ""))
     rows.append(row("picks holding the object", sum(r.success for r, _ in replies), "of", f"{len(replies)} picks",
