@@ -20,7 +20,8 @@ from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.__main__ import main as known_cli
 from services.vision.frames import RGBD
 from services.vision.known.grasps import axis_grasps
-from services.vision.known.search import MIN_MASK_COVERAGE
+from services.vision.known.search import MIN_MASK_COVERAGE, touching_pairs
+from services.vision.segmentation import Instance, bbox_of
 from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
 from services.vision.wiring import VisionConfig, build
 
@@ -149,3 +150,16 @@ def test_a_large_model_fitted_to_a_small_object_fails_the_coverage_test(scene):
     # The mug's model on the banana's crop: the crop lies on the model, but most of the model is elsewhere.
     on_banana = mug.locate(rgbd, mask=ids == 3)
     assert mug.mask_coverage(rgbd[0], on_banana.T_cam_obj, ids == 3) < MIN_MASK_COVERAGE
+
+
+def test_touching_instances_are_offered_joined_too():
+    def inst(mask):
+        return Instance(mask=mask, class_name="object", confidence=0.5, bbox_px=bbox_of(mask))
+    left, right, far = (np.zeros((40, 60), bool) for _ in range(3))
+    left[10:30, 5:20] = True
+    right[10:30, 21:35] = True          # one pixel of gap: a segmentation's cut through one object
+    far[10:30, 45:55] = True
+    pairs = touching_pairs([inst(left), inst(right), inst(far)])
+    assert len(pairs) == 1
+    np.testing.assert_array_equal(pairs[0].mask, left | right)
+    assert pairs[0].bbox_px == (5, 10, 35, 30)

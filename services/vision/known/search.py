@@ -5,13 +5,16 @@ object (``hitl pick --object NAME``) and may point at it:
 
 * with a pixel: the instance the user pointed at (the selection rule of sec. 4.2) is the crop;
 * without one: a learned segmenter may already name the object (instances of the object's
-  ``class_name``); else every instance is a candidate. Candidates whose 3-D extent cannot be the
+  ``class_name``); else every instance is a candidate, and so is every pair of touching instances
+  joined (a segmentation may cut one object in two). Candidates whose 3-D extent cannot be the
   object's (larger than :data:`MAX_EXTENT_REL` of the model's diameter, or smaller than
   :data:`MIN_EXTENT_REL` of it) are dropped; the rest are ranked by how well the best PPF pose in
   the first frame explains them (:meth:`KnownObjectLocator.frame_result`) times the share of the
   posed model's visible surface that falls on their mask (:meth:`KnownObjectLocator.mask_coverage`),
   and the burst is located on them in that order until a pose is accepted, at most
-  :data:`MAX_CANDIDATES` of them.
+  :data:`MAX_CANDIDATES` of them. (Locating all of them and keeping the best-explained accepted
+  pose did worse, 16 against 17 of 18 in ``make bench-vision_known``: a look-alike, a cup for a
+  mug, explains its crop as well, and the first-frame rank is the better guide.)
 
 A pose is accepted when the locator accepts it and the coverage is at least
 :data:`MIN_MASK_COVERAGE`: the locator's fitness only asks whether the crop lies on the model, not
@@ -30,7 +33,7 @@ from scipy import ndimage
 from services.vision.frames import RGBD
 from services.vision.known.model import KnownObjectError
 from services.vision.known.pose import KnownObjectLocator, LocateResult
-from services.vision.segmentation import Instance
+from services.vision.segmentation import Instance, bbox_of
 from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
 
 #: A candidate's extent (the diagonal of the 5th-95th percentile box of its points, which ignores
@@ -45,8 +48,11 @@ MIN_EXTENT_REL = 0.25
 MIN_MASK_COVERAGE = 0.6
 #: Pixels the mask is grown by before the coverage test (mask edges, model-to-sensor offsets) [choice].
 MASK_GROWTH_PX = 3
+#: Masks this close (pixels) touch: their union is a candidate too [choice: the mixed-pixel band at
+#: an object's edge, where a segmentation's cut runs].
+TOUCH_PX = 2
 #: Candidates located over the whole burst before giving up on an accepted pose: each costs about
-#: 0.1-0.4 s on one core [choice].
+#: 0.3-0.6 s on one core [choice].
 MAX_CANDIDATES = 3
 
 
@@ -91,6 +97,7 @@ def find_known_object(locator: KnownObjectLocator, frames: Sequence[RGBD], insta
 
     named = [i for i in instances if class_name and i.class_name == class_name]
     pool = named or list(instances)
+    pool += touching_pairs(pool)
     d = locator.diameter_m
     sized = [i for i in pool if MIN_EXTENT_REL * d <= extent_m(frames[0].points_cam(i.mask)) <= MAX_EXTENT_REL * d]
     if not sized:
@@ -116,6 +123,21 @@ def find_known_object(locator: KnownObjectLocator, frames: Sequence[RGBD], insta
         if best is None or _quality(search) > _quality(best):
             best = search
     return best or Search(None, None, f"no segmented object of {locator.name}'s size could be matched", len(sized))
+
+
+def touching_pairs(instances: Sequence[Instance]) -> list[Instance]:
+    """Each pair of instances whose masks touch (within TOUCH_PX), joined: a segmentation that cut one
+    object in two (a cup at its rim, a bottle at its label) still offers the whole as a candidate."""
+    grown = [ndimage.binary_dilation(i.mask, iterations=TOUCH_PX) for i in instances]
+    pairs = []
+    for a in range(len(instances)):
+        for b in range(a + 1, len(instances)):
+            if (grown[a] & instances[b].mask).any():
+                mask = instances[a].mask | instances[b].mask
+                pairs.append(Instance(mask=mask, class_name=f"{instances[a].class_name}+{instances[b].class_name}",
+                                      confidence=min(instances[a].confidence, instances[b].confidence),
+                                      bbox_px=bbox_of(mask)))
+    return pairs
 
 
 def _located(locator: KnownObjectLocator, frames: Sequence[RGBD], inst: Instance, candidates: int) -> Search | None:
