@@ -126,12 +126,22 @@ def test_health_answers_empty_payload(service, session):
     assert ECHO.key("demo") in health.queries
 
 
+def alive_tokens(session, key: str, expected: list[str], timeout_s: float = 5.0) -> list[str]:
+    """The liveliness tokens on ``key``, polled until they are ``expected`` or the time is up: a token
+    takes a moment to travel through the router: one get right after start() missed it under load."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        got = [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=1.0)]
+        if got == expected or time.monotonic() > deadline:
+            return got
+        time.sleep(0.05)
+
+
 def test_liveliness_token_held_while_running_and_gone_after_close(router, session):
-    svc = Service("testsvc", ServiceConfig(), client_of(router)).start()
     key = keys.alive_key("demo", "testsvc")
-    assert [str(r.ok.key_expr) for r in session.liveliness().get(key, timeout=2.0)] == [key]
-    svc.close()
-    assert list(session.liveliness().get(key, timeout=2.0)) == []
+    with Service("testsvc", ServiceConfig(), client_of(router)):
+        assert alive_tokens(session, key, [key]) == [key]
+    assert alive_tokens(session, key, []) == []
 
 
 def test_robot_name_separates_key_spaces(router, session):
