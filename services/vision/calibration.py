@@ -60,6 +60,7 @@ from scipy.spatial.transform import Rotation
 
 from schemas.geometry import FRAME_CAMERA, FRAME_GRIPPER
 from schemas.sensing import Intrinsics
+from services.common.files import read_json
 
 MIN_POINTS = 3
 """Fewest picked points per view: a plane needs three (the dissertation asks for 12 to 22)."""
@@ -188,10 +189,7 @@ def camera_pose(T_base_gripper: np.ndarray, T_gripper_cam: np.ndarray) -> np.nda
 def load_samples(path: str | Path) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
     """(T_base_pattern, [(T_base_gripper, points_cam), ...]) from a sample file (module docstring)."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CalibrationError(f"{path}: not readable JSON ({exc})") from None
+    doc = read_json(path, CalibrationError)
     if not isinstance(doc, dict) or not isinstance(doc.get("pattern"), dict) or not isinstance(doc.get("samples"), list):
         raise CalibrationError(f"{path}: expected an object with 'pattern' and a list of 'samples'")
     pattern = doc["pattern"]
@@ -228,10 +226,7 @@ def load_samples(path: str | Path) -> tuple[np.ndarray, list[tuple[np.ndarray, n
 def load_extrinsic(path: str | Path) -> np.ndarray:
     """T_gripper_cam from a file written by :func:`main` (``--out``)."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CalibrationError(f"{path}: not readable JSON ({exc})") from None
+    doc = read_json(path, CalibrationError)
     if not isinstance(doc, dict) or (doc.get("parent"), doc.get("child")) != (FRAME_GRIPPER, FRAME_CAMERA):
         raise CalibrationError(f"{path}: expected an extrinsic from {FRAME_GRIPPER!r} to {FRAME_CAMERA!r}")
     return _rigid(_floats(doc.get("T_gripper_cam"), (4, 4), f"{path}: T_gripper_cam"), f"{path}: T_gripper_cam")

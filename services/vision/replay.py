@@ -30,6 +30,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from schemas.sensing import Intrinsics
+from services.common.files import read_json
 from services.vision.frames import RGBD
 
 CAMERA_FILE = "camera.json"
@@ -49,18 +50,9 @@ class RecordingError(ValueError):
     """A recording folder that is missing, ragged or corrupt; the message names the file."""
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise RecordingError(f"{path}: missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RecordingError(f"{path}: not readable JSON ({exc})") from None
-
-
 def read_camera(path: Path) -> tuple[Intrinsics, float]:
     """Intrinsics and depth scale (m per unit) from ``camera.json``."""
-    doc = _read_json(path)
+    doc = read_json(path, RecordingError)
     if not isinstance(doc, dict):
         raise RecordingError(f"{path}: expected an object with keys {', '.join(CAMERA_KEYS)}")
     missing = [k for k in CAMERA_KEYS if k not in doc]
@@ -110,7 +102,7 @@ def _check_pose(T: Any, where: str) -> np.ndarray:
 
 def read_poses(path: Path, numbers: list[int]) -> tuple[dict[int, np.ndarray], dict[int, float]]:
     """Camera poses (and capture times where given) of every frame number from ``poses.json``."""
-    doc = _read_json(path)
+    doc = read_json(path, RecordingError)
     if isinstance(doc, dict) and set(doc) == {"T_base_cam"}:
         doc = doc["T_base_cam"]
     if isinstance(doc, list):

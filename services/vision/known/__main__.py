@@ -21,6 +21,7 @@ import json
 import sys
 from pathlib import Path
 
+from services.common.files import read_json
 from services.vision.known.database import ObjectDatabase, check_name, default_root, parse_grasps
 from services.vision.known.grasps import axis_grasps
 from services.vision.known.model import KnownObjectError, model_from_cloud, model_from_mesh, read_cloud, read_mesh
@@ -76,11 +77,7 @@ def _add(db: ObjectDatabase, args: argparse.Namespace) -> int:
         raise KnownObjectError(f"object {args.name!r} is already in {db.root} (remove it first, or --force)")
     grasps = ()
     if args.grasps is not None and args.grasps != AUTO_GRASPS:
-        try:
-            doc = json.loads(Path(args.grasps).read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise KnownObjectError(f"{args.grasps}: not readable JSON ({exc})") from None
-        grasps = parse_grasps(doc, str(args.grasps))
+        grasps = parse_grasps(read_json(args.grasps, KnownObjectError), str(args.grasps))
     if args.mesh is not None:
         model, source = model_from_mesh(read_mesh(args.mesh), args.scale, label=str(args.mesh)), f"mesh:{args.mesh}"
     else:

@@ -32,6 +32,7 @@ from typing import Any, Iterable
 import numpy as np
 import open3d as o3d
 
+from services.common.files import read_json
 from services.common.gripper import GRIPPER
 from services.vision.known.model import MIN_MODEL_POINTS, KnownObjectError, ObjectModel
 from services.vision.known.pose import KnownObjectLocator
@@ -159,7 +160,7 @@ class ObjectDatabase:
         if not folder.is_dir():
             known = ", ".join(self.names()) or "none"
             raise KnownObjectError(f"no object {name!r} in {self.root} (known: {known})")
-        meta = _read_json(folder / META_FILE)
+        meta = read_json(folder / META_FILE, KnownObjectError)
         if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION or meta.get("name") != name:
             raise KnownObjectError(f"{folder / META_FILE}: not a format-{FORMAT_VERSION} entry for {name!r}")
         pc = o3d.io.read_point_cloud(str(folder / MODEL_FILE)) if (folder / MODEL_FILE).is_file() else None
@@ -171,7 +172,7 @@ class ObjectDatabase:
                 len(model.points_obj) != meta.get("points"):
             raise KnownObjectError(f"{folder / MODEL_FILE}: {len(model.points_obj)} points, non-finite values or "
                                    f"not the {meta.get('points')} points {META_FILE} records")
-        grasps = parse_grasps(_read_json(folder / GRASPS_FILE), str(folder / GRASPS_FILE))
+        grasps = parse_grasps(read_json(folder / GRASPS_FILE, KnownObjectError), str(folder / GRASPS_FILE))
         return KnownObject(name, str(meta.get("class_name") or name), model, grasps, meta)
 
     def remove(self, name: str) -> None:
@@ -190,10 +191,3 @@ class ObjectDatabase:
         return self._locators[name]
 
 
-def _read_json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise KnownObjectError(f"{path}: missing") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise KnownObjectError(f"{path}: not readable JSON ({exc})") from None
