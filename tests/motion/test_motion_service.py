@@ -16,18 +16,8 @@ from schemas.grasp import Grasp
 from schemas.motion import ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, ViewRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
-from services.common.config import client_of
-from services.common.service import Service
-from services.motion.wiring import MotionConfig, build
+from services.motion.wiring import MotionConfig
 from services.sim.trial import top_down_grasp
-
-
-@pytest.fixture
-def motion(sim_endpoint, sim):
-    service = Service("motion", MotionConfig(), client_of(sim_endpoint))
-    build(service)
-    with service:
-        yield service
 
 
 def reset_centered(sim, name: str) -> np.ndarray:

@@ -13,19 +13,8 @@ from schemas.errors import ErrorCode, RemoteError
 from schemas.motion import AssistRequest, AssistState, MotionStopReply, MotionStopRequest, TeleopInput, ViewRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
-from services.common.config import client_of
-from services.common.service import Service
 from services.motion.teleop import INPUT_TIMEOUT_S, VELOCITY_DEADMAN_S
-from services.motion.wiring import MotionConfig, build
 from tests.sim.test_sim_service import StateLog, position
-
-
-@pytest.fixture
-def motion(sim_endpoint, sim):
-    service = Service("motion", MotionConfig(), client_of(sim_endpoint))
-    build(service)
-    with service:
-        yield service
 
 
 def clicked_frame(sim):

@@ -9,10 +9,7 @@ from schemas import codec, keys
 from schemas.errors import ErrorCode, ErrorReply, RemoteError
 from schemas.quality import QualityReply, QualityRequest
 from services.common.client import call
-from services.common.config import ServiceConfig, client_of
-from services.common.service import Service
 from services.refine.quality import evaluate_batch
-from services.refine.wiring import build
 
 KEY = keys.QUALITY.key("demo")
 
@@ -27,14 +24,6 @@ def request(**changes) -> QualityRequest:
     fields = dict(silhouette=rectangle(), poses_px=np.array([[80.0, 60.0, 0.0], [80.0, 60.0, 0.6], [10.0, 10.0, 0.0]]),
                   open_width_px=60.0, finger_width_px=12.0, n_lines=6)
     return QualityRequest(**(fields | changes))
-
-
-@pytest.fixture
-def refine(router):
-    service = Service("refine", ServiceConfig(), client_of(router))
-    build(service)
-    with service:
-        yield service
 
 
 def test_reply_equals_the_library(refine, session):

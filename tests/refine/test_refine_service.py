@@ -11,20 +11,9 @@ from schemas.grasp import Grasp
 from schemas.quality import RefineReply, RefineRequest
 from schemas.sensing import PointCloud
 from services.common.client import call
-from services.common.config import ServiceConfig, client_of
-from services.common.service import Service
 from services.refine.refinement import synthetic
-from services.refine.wiring import build
 
 KEY = keys.REFINE_GRASP.key("demo")
-
-
-@pytest.fixture
-def refine(router):
-    service = Service("refine", ServiceConfig(), client_of(router))
-    build(service)
-    with service:
-        yield service
 
 
 def clouds():
