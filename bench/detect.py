@@ -23,7 +23,7 @@ from services.detect.antipodal import AntipodalDetector  # noqa: E402
 from services.detect.filtering import filter_grasps  # noqa: E402
 from services.sim.world import SimWorld  # noqa: E402
 from schemas.sensing import Intrinsics  # noqa: E402
-from services.vision.frames import RGBD  # noqa: E402
+from services.core.frames import RGBD  # noqa: E402
 
 ANCHOR = "Contact-GraspNet 0.2-0.3 s per frame on a GPU"
 SINGLE = ["box_long", "box_cube", "bottle", "can", "cup", "mug", "tennis_ball", "banana", "cell_phone"]

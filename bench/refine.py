@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from bench.common import row, write_results  # noqa: E402
-from services.common.gripper import GRIPPER  # noqa: E402
+from services.core.gripper import GRIPPER  # noqa: E402
 from services.refine.refinement import CameraMask, default_top_down_grasp, refine_grasp  # noqa: E402
 from services.refine.refinement import synthetic as S  # noqa: E402
 

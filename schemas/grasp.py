@@ -1,4 +1,4 @@
-"""Grasps for the parallel-jaw gripper (Robotiq 2F-85, geometry in ``services/common/gripper.py``)."""
+"""Grasps for the parallel-jaw gripper (Robotiq 2F-85, geometry in ``services/core/gripper.py``)."""
 from __future__ import annotations
 
 from pydantic import Field, model_validator
@@ -6,7 +6,7 @@ from pydantic import Field, model_validator
 from schemas.base import Message, Struct
 from schemas.geometry import FRAME_GRIPPER, Pose
 
-#: The 2F-85 stroke (m): no grasp can ask for a wider opening. Mirrors services/common/gripper.py,
+#: The 2F-85 stroke (m): no grasp can ask for a wider opening. Mirrors services/core/gripper.py,
 #: which a test keeps equal (schemas must not import the services).
 MAX_OPENING_M = 0.085
 

@@ -26,7 +26,7 @@ this detector keeps the same input, mask and output, and replaces the network by
 5. Fingers close where they would: the object's extent inside the closing region V_gr (eq. 6.8)
    gives the real contacts and width; the pose is centred between them (the 2F-85's fingers close
    symmetrically, an off-centre pose would push the object).
-6. Collision check with the 2F-85 boxes of ``services.common.gripper`` (fingers at the opening,
+6. Collision check with the 2F-85 boxes of ``services.core.gripper`` (fingers at the opening,
    housing, forearm, each swept back along the approach by ``approach_sweep_m``): no box below the
    support + clearance, no scene point inside a box, no neighbour point between the fingers.
 
@@ -53,10 +53,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from services.common.gripper import GRIPPER, Box, Gripper2F85
-from services.common.support import SupportPlane, fit_support_plane
+from services.core.gripper import GRIPPER, Box, Gripper2F85
+from services.core.support import SupportPlane, fit_support_plane
 from services.detect.detector import GraspCandidate, GraspDetector, check_request, mask_side_px, square_mask
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 # --- constants that are not worth a config field ----------------------------------------------------
 MIN_COMPONENT_CELLS = 4

@@ -23,7 +23,7 @@ from typing import ClassVar
 import numpy as np
 
 from schemas.geometry import FRAME_CAMERA
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 #: Side (pixels) of the window around the selected pixel that must hold at least one depth reading.
 #: [choice] Real D435 frames and the simulated sensor leave holes a few pixels wide at depth edges
@@ -90,7 +90,7 @@ def check_request(frame: RGBD, selected_px: tuple[float, float],
                   scene_points_cam: np.ndarray | None = None) -> tuple[int, int]:
     """The selected pixel as integers (u, v) if the request can be served, else DetectInputError."""
     if not isinstance(frame, RGBD):
-        raise DetectInputError(f"frame must be a services.vision.frames.RGBD, got {type(frame).__name__}")
+        raise DetectInputError(f"frame must be a services.core.frames.RGBD, got {type(frame).__name__}")
     depth = np.asarray(frame.depth_m)
     k = frame.intrinsics
     if depth.ndim != 2 or depth.shape != (k.height_px, k.width_px):

@@ -12,7 +12,7 @@ from services.common.service import Service
 from services.detect.antipodal import AntipodalDetector
 from services.detect.detector import DetectInputError
 from services.detect.filtering import filter_grasps
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 DETECTOR = AntipodalDetector()
 

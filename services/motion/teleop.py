@@ -14,7 +14,7 @@ import time
 
 from schemas.errors import HitlError
 from schemas.motion import AssistState, TeleopInput
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.motion.arm import ArmClient
 from services.motion.assisted import AssistedController, Command, PregraspTarget
 

@@ -25,7 +25,7 @@ from services.motion.arm import ArmClient
 from services.motion.assisted import AssistedInputError, pregrasp_target
 from services.motion.execution import ExecutionParams, execute_grasp
 from services.motion.teleop import AssistSession, state_message
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 
 class ViewPose(Struct):

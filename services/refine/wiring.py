@@ -11,7 +11,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
 from schemas.quality import (MAX_POSES_PER_REQUEST, CollisionBox, QualityReply, QualityRequest, QualitySummary,
                              RefineReply, RefineRequest, StagePose)
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.common.service import Service
 from services.refine import refinement
 from services.refine.quality import QualityInputError, evaluate_batch

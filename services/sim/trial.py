@@ -20,7 +20,7 @@ from typing import Iterable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.sim.world import TABLE_TOP_Z_M, CommandError, ObjectState, SimWorld
 
 

@@ -17,7 +17,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from services.common.gripper import GRIPPER, Gripper2F85
+from services.core.gripper import GRIPPER, Gripper2F85
 from services.sim.camera import (BACKGROUND_ID, D435_COLOR_640x480, R_MJCAM_OPTICAL, ROBOT_ID, DepthNoise,
                                  Frame, Intrinsics, Renderer, T_gripper_cam_default)
 from services.sim.objects import Geom, MeshObject, ObjectSpec, make_object

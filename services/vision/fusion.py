@@ -38,7 +38,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 CROP_RADIUS_M = 0.15
 """[choice] Radius of the crop around the selected point. Sec. 4.3 keeps "the point cloud around the

@@ -31,7 +31,7 @@ from pydantic import ValidationError
 
 from schemas.sensing import Intrinsics
 from services.common.files import read_json
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 CAMERA_FILE = "camera.json"
 POSES_FILE = "poses.json"

@@ -21,7 +21,7 @@ from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, SceneRepl
 from services.common.client import call
 from services.common.config import ServiceConfig
 from services.common.service import Service
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.fusion import FusionError, ViewCache, fuse_views
 from services.vision.known import ObjectDatabase
 from services.vision.known.search import find_known_object

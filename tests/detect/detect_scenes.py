@@ -7,7 +7,7 @@ import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from schemas.sensing import Intrinsics
 from services.sim.camera import Frame
 from services.sim.world import SimWorld
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 
 def rgbd_of(frame: Frame, with_pose: bool = True) -> RGBD:

@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.detect.antipodal import AntipodalDetector, NoGraspReason, collision_free
 from services.detect.detector import DetectInputError, GraspDetector, square_mask
 from services.detect.filtering import filter_grasps
 from services.sim.world import TABLE_TOP_Z_M, SimWorld
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from tests.detect.detect_scenes import capture, click_center, click_nearest, rgbd_of
 
 

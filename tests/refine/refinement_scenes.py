@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.refine.refinement import synthetic as S
 
 G = GRIPPER

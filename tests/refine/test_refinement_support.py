@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.refine.refinement import refine_grasp, synthetic
 from services.refine.refinement.params import SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M, SUPPORT_TOLERANCE_M
 from services.refine.refinement.support import below_support_m, hidden_support_points, object_support

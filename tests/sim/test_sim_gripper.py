@@ -1,11 +1,11 @@
-"""The simulated gripper is built from services/common/gripper.py: its bodies are where the geometry says."""
+"""The simulated gripper is built from services/core/gripper.py: its bodies are where the geometry says."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.sim.world import SimWorld
 
 

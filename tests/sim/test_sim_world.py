@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.sim.objects import LIBRARY, MeshObject, load_object_config
 from services.sim.world import TABLE_TOP_Z_M, CommandError, SimWorld, T_home
 

@@ -15,7 +15,7 @@ import numpy as np
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.objects import Geom, make_object
 from services.sim.world import SimWorld
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.segmentation.evaluation import contact_gaps_m, look_at, rgbd_of, touching_scene
 
 #: Cluttered scenes where objects touch: (seed, objects). Mixed categories, a phone lying flat in each.

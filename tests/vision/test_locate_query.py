@@ -13,12 +13,12 @@ from schemas.errors import ErrorCode, RemoteError
 from schemas.vision import LocateReply, LocateRequest
 from services.common.client import call
 from services.common.config import client_of
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.common.service import Service
 from services.sim.world import SimWorld, scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.__main__ import main as known_cli
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.known.grasps import axis_grasps
 from services.vision.known.search import MIN_MASK_COVERAGE, touching_pairs
 from services.vision.segmentation import Instance, bbox_of

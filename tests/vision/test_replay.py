@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from schemas.sensing import Intrinsics
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.replay import RecordingError, Replay, write_recording
 from tests.vision import segmentation_scenes as scenes
 

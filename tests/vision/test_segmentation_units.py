@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from schemas.sensing import Intrinsics
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.segmentation import Instance, Segmenter, bbox_of, make_segmenter, register_backend
 from services.vision.segmentation import geometry as g
 from services.vision.segmentation.merging import merge_pieces, solidity

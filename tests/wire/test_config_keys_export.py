@@ -106,6 +106,6 @@ def test_exported_schema_describes_the_envelope_and_arrays():
 def test_grasp_width_limit_is_the_gripper_stroke():
     """schemas/ must not import the services, so the stroke is repeated there; this keeps them equal."""
     from schemas.grasp import MAX_OPENING_M
-    from services.common.gripper import GRIPPER
+    from services.core.gripper import GRIPPER
 
     assert MAX_OPENING_M == GRIPPER.stroke_m

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 
 # --- the virtual sphere and the object frame {O} (eqs 7.3, 7.6, 7.7) ----------------------------
 GAMMA_RAD = math.radians(30.0)
@@ -35,7 +35,7 @@ DIRECTION_R_RATE_MPS = 0.015
 # --- automatic switches (sec. 7.2, after eq. 7.18 and after eq. 7.19) ----------------------------
 FINETUNE_RADIUS_M = 0.04
 """Grasp-direction -> finetuning when r < 0.04 m ("0.04m is used in this work", after eq. 7.18).
-r is measured from the origin of G, which is 0.04 m behind the fingertips (services/common/gripper.py,
+r is measured from the origin of G, which is 0.04 m behind the fingertips (services/core/gripper.py,
 fingertip_z_m): the switch happens when the fingertips reach the selected point."""
 FINAL_IDLE_S = 3.0
 """Finetuning -> final stage after 3 s without user input (after eq. 7.19)."""

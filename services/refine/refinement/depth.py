@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.gripper import GRIPPER, Box, Gripper2F85
+from services.core.gripper import GRIPPER, Box, Gripper2F85
 
 from .geometry import to_frame, translation
 from .params import DEPTH_CLEARANCE_M

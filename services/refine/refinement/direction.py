@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.common.gripper import GRIPPER, Gripper2F85
+from services.core.gripper import GRIPPER, Gripper2F85
 
 from .density import main_centre, smallest_centre
 from .geometry import rot_x, rot_y, to_frame, translation

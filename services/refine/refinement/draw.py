@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.common.gripper import GRIPPER, Box, Gripper2F85
+from services.core.gripper import GRIPPER, Box, Gripper2F85
 
 from .depth import depth_rois
 from .finetune import gripper_in_pixels, pose_in_plane

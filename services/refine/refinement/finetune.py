@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.common.gripper import GRIPPER, Gripper2F85
+from services.core.gripper import GRIPPER, Gripper2F85
 from services.refine.quality import FEATURE_NAMES, QualityBatch, evaluate_batch
 
 from .geometry import planar

@@ -1,7 +1,7 @@
 """Every constant of the grasp pose refinement (dissertation chapter 6).
 
 The gripper's own geometry (w_gr, h_gr, z_gr1, z_gr2, d_c, d_gd, w_pyroi, z_pyroi, g_fw, g_fl,
-g_pz, g_fz and the collision boxes) lives in :mod:`services.common.gripper` and is read from
+g_pz, g_fz and the collision boxes) lives in :mod:`services.core.gripper` and is read from
 there; this module holds the refinement's thresholds. Each value names its equation or section.
 Where chapter 6 gives no number the value is marked [choice] and the comment says why.
 """

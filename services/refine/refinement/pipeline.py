@@ -22,7 +22,7 @@ from contextlib import contextmanager
 import numpy as np
 from scipy.spatial import cKDTree
 
-from services.common.gripper import GRIPPER, Gripper2F85
+from services.core.gripper import GRIPPER, Gripper2F85
 
 from .coarse import CoarseResult, adjust
 from .depth import refine_depth

@@ -23,7 +23,7 @@ from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 from skimage.morphology import skeletonize
 
-from services.common.gripper import GRIPPER, Box, Gripper2F85
+from services.core.gripper import GRIPPER, Box, Gripper2F85
 
 from .geometry import to_frame
 from .params import (

@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from services.common.gripper import GRIPPER, Gripper2F85
-from services.common.support import SupportPlane, fit_support_plane
+from services.core.gripper import GRIPPER, Gripper2F85
+from services.core.support import SupportPlane, fit_support_plane
 
 from .params import SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
 

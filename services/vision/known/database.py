@@ -9,7 +9,7 @@ Layout under the database root::
                                  "width_m": w}, ...]}
 
 ``T_obj_gripper`` places the gripper frame G (z = approach, x = closing direction, y = along the
-finger width; services/common/gripper.py) in O; ``width_m`` is the opening to grasp with, 0 to the
+finger width; services/core/gripper.py) in O; ``width_m`` is the opening to grasp with, 0 to the
 2F-85's 85 mm stroke. A grasp file given to ``add`` has the same ``grasps`` list (or is the list).
 
 The root is ``$HITL_OBJECT_DB`` when set, else ``$XDG_DATA_HOME/hitl/objects`` (by default
@@ -33,7 +33,7 @@ import numpy as np
 import open3d as o3d
 
 from services.common.files import read_json
-from services.common.gripper import GRIPPER
+from services.core.gripper import GRIPPER
 from services.vision.known.model import MIN_MODEL_POINTS, KnownObjectError, ObjectModel
 from services.vision.known.pose import KnownObjectLocator
 

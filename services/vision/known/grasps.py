@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.common.gripper import GRIPPER, Gripper2F85
+from services.core.gripper import GRIPPER, Gripper2F85
 from services.vision.known.database import StoredGrasp
 from services.vision.known.model import ObjectModel
 

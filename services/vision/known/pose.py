@@ -62,7 +62,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.known.model import KnownObjectError, ObjectModel
 
 # --- matching (sec. 4.3, first tweak) ---------------------------------------------------------------

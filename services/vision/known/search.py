@@ -30,7 +30,7 @@ from typing import Sequence
 import numpy as np
 from scipy import ndimage
 
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.known.model import KnownObjectError
 from services.vision.known.pose import KnownObjectLocator, LocateResult
 from services.vision.segmentation import Instance, bbox_of

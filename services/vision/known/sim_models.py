@@ -5,7 +5,7 @@
   keeps faces that lie inside other geoms (where a mug's wall boxes overlap, where its handle
   enters the wall): the model scan of :func:`services.vision.known.model.model_from_mesh` sees
   only the outer surface, so they do no harm.
-* :func:`rgbd_of`: a simulated frame as :class:`~services.vision.frames.RGBD`.
+* :func:`rgbd_of`: a simulated frame as :class:`~services.core.frames.RGBD`.
 * :func:`look_at`: the gripper pose that points the hand camera at a point.
 * :func:`pose_error`: a pose against the ground truth, up to the object's symmetries.
 
@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from schemas.sensing import Intrinsics
 from services.sim.camera import Frame
 from services.sim.objects import Geom, ObjectSpec
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 #: Segments around a round primitive: at a 4 cm radius the chord sags 0.34 mm from the true circle,
 #: under the D435's depth noise at arm's length [choice].

@@ -1,7 +1,7 @@
 """Instance segmentation from RGB-D (sec. 4.2): a backend interface and a model-free default.
 
     from services.vision.segmentation import make_segmenter
-    instances = make_segmenter().segment(frame)      # frame: services.vision.frames.RGBD
+    instances = make_segmenter().segment(frame)      # frame: services.core.frames.RGBD
 
 Each :class:`Instance` carries a mask, a class name, a confidence and a bounding box. The default
 backend (``model_free``) needs no weights: geometry and colour cut the image into objects, and a

@@ -1,6 +1,6 @@
 """What every segmentation backend produces, and the interface a backend implements.
 
-A backend takes one :class:`~services.vision.frames.RGBD` and returns the object instances it
+A backend takes one :class:`~services.core.frames.RGBD` and returns the object instances it
 sees, each with a mask, a class name and a confidence (sec. 4.2: "the name, the recognition
 confidence score, and the segmentation mask of all recognized objects"). The user-point filter,
 the graspable-object list and the burst voting (``services/vision/selection.py``) work on these
@@ -19,7 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 
 
 @dataclass(frozen=True, eq=False)

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from schemas.sensing import Intrinsics
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.segmentation.base import Instance
 
 #: An object is clickable when at least this many of its pixels are visible (0.5 % of a 640x480

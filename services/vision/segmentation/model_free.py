@@ -29,7 +29,7 @@ import numpy as np
 from scipy import ndimage as ndi
 from skimage.segmentation import watershed
 
-from services.vision.frames import RGBD
+from services.core.frames import RGBD
 from services.vision.segmentation.base import Instance, Segmenter, bbox_of
 from services.vision.segmentation.geometry import DepthGeometry, analyze_depth
 from services.vision.segmentation.merging import MergeRules, merge_pieces
