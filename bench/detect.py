@@ -21,9 +21,8 @@ import services.sim  # noqa: E402,F401  (sets MUJOCO_GL before mujoco is importe
 from bench.common import row, write_results  # noqa: E402
 from services.detect.antipodal import AntipodalDetector  # noqa: E402
 from services.detect.filtering import filter_grasps  # noqa: E402
+from services.sim.evaluation import click_centroid, click_nearest  # noqa: E402
 from services.sim.world import SimWorld  # noqa: E402
-from schemas.sensing import Intrinsics  # noqa: E402
-from services.core.frames import RGBD  # noqa: E402
 
 ANCHOR = "Contact-GraspNet 0.2-0.3 s per frame on a GPU"
 SINGLE = ["box_long", "box_cube", "bottle", "can", "cup", "mug", "tennis_ball", "banana", "cell_phone"]
@@ -31,25 +30,6 @@ CLUTTER = ["box_cube", "bottle", "mug", "can", "box_long", "banana"]
 SEEDS = range(3)
 REPEATS = 3
 RIM_CLICK = {"cup", "mug", "glass", "bowl"}
-
-
-def rgbd_of(frame) -> RGBD:
-    k = frame.intrinsics
-    return RGBD(frame.color_rgb, frame.depth_m, Intrinsics(width_px=k.width_px, height_px=k.height_px, fx_px=k.fx_px,
-                                                           fy_px=k.fy_px, cx_px=k.cx_px, cy_px=k.cy_px),
-                frame.T_base_cam)
-
-
-def click(frame, instance: int, rim: bool) -> tuple[int, int]:
-    """Where a user clicks: the object's pixel nearest its pixel centroid, or its nearest pixel (a rim)."""
-    valid = (frame.instance_ids == instance) & (frame.depth_m > 0)
-    if rim:
-        depth = np.where(valid, frame.depth_m, np.inf)
-        r, c = np.unravel_index(np.argmin(depth), depth.shape)
-        return int(c), int(r)
-    rows, cols = np.nonzero(valid)
-    i = np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2)
-    return int(cols[i]), int(rows[i])
 
 
 def _median_time(fn) -> tuple[float, object]:
@@ -70,14 +50,14 @@ def main() -> None:
         jobs += [(f"clutter s{s}", s, CLUTTER, "random", CLUTTER) for s in SEEDS]
         for label, seed, objects, placement, names in jobs:
             world.reset(seed, objects, placement=placement)
-            frame = world.capture(1)[0]
-            rgbd = rgbd_of(frame)
+            (frame,), (ids,) = world.capture_with_ids(1)
             for k, name in enumerate(names, start=1):
-                if (frame.instance_ids == k).sum() < 2000:
+                if (ids == k).sum() < 2000:
                     continue                                    # hardly in view
-                px = click(frame, k, name in RIM_CLICK)
-                detector.detect(rgbd, px)                       # warm caches
-                t_det, report = _median_time(lambda: detector.detect_report(rgbd, px))
+                # Where a user clicks: near the object's pixel centroid, or its nearest pixel (a rim).
+                px = (click_nearest if name in RIM_CLICK else click_centroid)(frame, ids, k)
+                detector.detect(frame, px)                      # warm caches
+                t_det, report = _median_time(lambda: detector.detect_report(frame, px))
                 t_fil, result = _median_time(lambda: filter_grasps(report.grasps, frame.T_base_cam))
                 cases.append((f"{label}: {name}", t_det, t_fil, len(report.grasps), len(result.best),
                               str(report.reason)))

@@ -68,28 +68,20 @@ def _voxel(points: np.ndarray, size_m: float) -> np.ndarray:
     return sums / counts[:, None]
 
 
-def _cloud(frame) -> tuple[np.ndarray, np.ndarray]:
-    """(points in B, instance id) of a frame's valid depth pixels."""
-    K = frame.intrinsics.matrix()
-    v, u = np.nonzero(frame.depth_m > 0)
-    z = frame.depth_m[v, u].astype(np.float64)
-    cam = np.column_stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z])
-    return cam @ frame.T_base_cam[:3, :3].T + frame.T_base_cam[:3, 3], frame.instance_ids[v, u]
-
-
 def perceive(world: SimWorld):
     """(object cloud, scene cloud, mask of the top-down view) from two wrist-camera views."""
-    top = world.capture(1)[0]
+    (top,), (top_ids,) = world.capture_with_ids(1)
     centre = world.ground_truth()[0].bounds_base.mean(axis=0)  # only to aim the second view
     world.move_to(_look_at(centre + (-0.22, 0.0, 0.22), centre), 0.5)
     world.run_until_idle()
-    side = world.capture(1)[0]
-    points, ids = zip(*(_cloud(f) for f in (top, side)))
-    points, ids = np.concatenate(points), np.concatenate(ids)
+    (side,), (side_ids,) = world.capture_with_ids(1)
+    # Points in B of the valid depth pixels, and each one's instance id (both in row-major pixel order).
+    points = np.concatenate([f.points_base() for f in (top, side)])
+    ids = np.concatenate([i[f.depth_m > 0] for f, i in ((top, top_ids), (side, side_ids))])
     obj = _voxel(points[ids == 1], OBJECT_VOXEL_M)
     near = np.all(np.abs(points[:, :2] - centre[:2]) <= SCENE_HALF_M, axis=1)
     scene = _voxel(points[near & (ids >= 0)], SCENE_VOXEL_M)
-    mask = CameraMask(top.instance_ids == 1, top.intrinsics.matrix(), top.T_base_cam)
+    mask = CameraMask(top_ids == 1, top.intrinsics.matrix(), top.T_base_cam)
     return obj, scene, mask
 
 

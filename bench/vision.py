@@ -28,9 +28,8 @@ from bench.common import row, write_results
 from services.sim.camera import DepthNoise
 from services.sim.objects import LIBRARY, make_object
 from services.sim.world import CommandError, SimWorld
+from services.sim.evaluation import EXPECTED_CLASSES, click_points, clicked_ious, look_at, touching_scene
 from services.vision.segmentation import make_segmenter
-from services.vision.segmentation.evaluation import (EXPECTED_CLASSES, click_points, clicked_ious, look_at, rgbd_of,
-                                                     touching_scene)
 from services.vision.selection import VOTING_FRAMES, select_and_vote
 
 SEEDS = range(200, 215)          # scenes
@@ -56,7 +55,7 @@ def one_core() -> str:
 
 
 def _views(world: SimWorld, rng: np.random.Generator, seeds=SEEDS, one_colour: bool = False):
-    """(seed, object names, frames of one view) for every scene and view."""
+    """(seed, object names, frame, its instance ids) of one view, for every scene and view."""
     names = SOLIDS if one_colour else sorted(LIBRARY)
     for seed in seeds:
         objects = list(rng.choice(names, int(rng.integers(*OBJECTS_PER_SCENE)), replace=False))
@@ -77,13 +76,14 @@ def _views(world: SimWorld, rng: np.random.Generator, seeds=SEEDS, one_colour: b
             except CommandError:                  # out of the arm's workspace: another view
                 continue
             world.run_until_idle()
-            yield seed, [g.name for g in gt], world.capture(1)
+            (frame,), (ids,) = world.capture_with_ids(1)
+            yield seed, [g.name for g in gt], frame, ids
 
 
 def _one_colour_ious(world: SimWorld, segmenter, rng: np.random.Generator) -> list[float]:
     out = []
-    for _, _, (sim_frame,) in _views(world, rng, ONE_COLOUR_SEEDS, one_colour=True):
-        out += [c.iou for c in clicked_ious(segmenter.segment(rgbd_of(sim_frame)), sim_frame.instance_ids)]
+    for _, _, frame, ids in _views(world, rng, ONE_COLOUR_SEEDS, one_colour=True):
+        out += [c.iou for c in clicked_ious(segmenter.segment(frame), ids)]
     return out
 
 
@@ -101,13 +101,12 @@ def segmentation_rows() -> list[dict]:
     times_s, ious, ious_worse, bursts_s = [], [], [], []
     predicted, right, fits = Counter(), Counter(), []
     with SimWorld() as world:
-        segmenter.segment(rgbd_of(world.capture(1)[0]))                   # warm up
-        for seed, names, (sim_frame,) in _views(world, rng):
-            frame = rgbd_of(sim_frame)
+        segmenter.segment(world.capture(1)[0])                            # warm up
+        for seed, names, frame, ids in _views(world, rng):
             t0 = time.perf_counter()
             instances = segmenter.segment(frame)
             times_s.append(time.perf_counter() - t0)
-            for c in clicked_ious(instances, sim_frame.instance_ids):
+            for c in clicked_ious(instances, ids):
                 name = names[c.object_id - 1]
                 ious.append(c.iou)
                 ok = c.class_name in EXPECTED_CLASSES.get(name, ())
@@ -115,13 +114,12 @@ def segmentation_rows() -> list[dict]:
                 predicted[c.class_name] += 1
                 right[c.class_name] += ok
             worse = segmenter.segment(_worse_sensor(frame, rng))
-            ious_worse += [c.iou for c in clicked_ious(worse, sim_frame.instance_ids)]
+            ious_worse += [c.iou for c in clicked_ious(worse, ids)]
         ious_one_colour = _one_colour_ious(world, segmenter, rng)
         for seed in list(SEEDS)[:BURST_SCENES]:
             touching_scene(world, seed, ["mug", "cell_phone", "box_cube", "banana", "tennis_ball"])
-            burst = world.capture(VOTING_FRAMES)
-            pixel = next(iter(click_points(burst[0].instance_ids).values()))
-            frames = [rgbd_of(f) for f in burst]
+            frames, ids = world.capture_with_ids(VOTING_FRAMES)
+            pixel = next(iter(click_points(ids[0]).values()))
             t0 = time.perf_counter()
             select_and_vote([segmenter.segment(f) for f in frames], pixel)
             bursts_s.append(time.perf_counter() - t0)

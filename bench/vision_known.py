@@ -26,12 +26,13 @@ from threadpoolctl import threadpool_limits
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from bench.common import row, write_results
+from services.sim.evaluation import look_at, pose_error
+from services.sim.meshes import mesh_of_spec
 from services.sim.world import SimWorld
 from services.vision.fusion import fuse_views
 from services.vision.known.model import model_from_mesh
 from services.vision.known.pose import KnownObjectLocator
 from services.vision.known.search import find_known_object
-from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
 from services.vision.segmentation import make_segmenter
 
 SCENE = ["box_long", "mug", "bottle", "banana", "cup", "remote"]
@@ -72,13 +73,12 @@ def main() -> None:
             truth = world.reset(seed, SCENE)
             world.move_to(look_at(EYE_M, TARGET_M, world.T_gripper_cam), speed_mps=0.5)
             world.run_until_idle()
-            sim_frames = world.capture(5)
-            frames = [rgbd_of(f) for f in sim_frames]
+            frames, ids = world.capture_with_ids(5)
             t0 = time.perf_counter()
             instances = segmenter.segment(frames[0])
             segment_s = time.perf_counter() - t0
             for k, spec in enumerate(world.objects):
-                mask = sim_frames[0].instance_ids == k + 1
+                mask = ids[0] == k + 1
                 model = model_from_mesh(mesh_of_spec(spec))
                 locator = KnownObjectLocator(model, name=spec.name)
                 train.append(locator.train_s)
@@ -108,7 +108,7 @@ def main() -> None:
         for eye in FUSION_EYES_M:
             world.move_to(look_at(eye, center, world.T_gripper_cam), speed_mps=0.5)
             world.run_until_idle()
-            views.append(rgbd_of(world.capture(1)[0]))
+            views.append(world.capture(1)[0])
     D = np.eye(4)
     D[:3, :3] = Rotation.from_euler("xyz", [0.8, -1.0, 0.6], degrees=True).as_matrix()
     D[:3, 3] = (0.006, -0.004, 0.005)

@@ -34,7 +34,7 @@ from services.sim.world import scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.database import DB_ENV
 from services.vision.known.grasps import axis_grasps
-from services.vision.known.sim_models import mesh_of_spec
+from services.sim.meshes import mesh_of_spec
 
 #: (objects, seed): the user clicks object 1 (the first of the list).
 SCENES = [(["box_small", "mug"], 4), (["box_long", "can"], 5), (["bottle_small", "box_cube"], 6),

@@ -26,6 +26,11 @@ class Intrinsics(Struct):
         """The 3x3 camera matrix K."""
         return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
 
+    @property
+    def fovy_deg(self) -> float:
+        """The vertical field of view (what a renderer such as MuJoCo's camera takes)."""
+        return float(np.degrees(2 * np.arctan2(self.height_px / 2, self.fy_px)))
+
 
 class RGBDFrame(Message):
     """One registered colour + depth image with its intrinsics and where the camera was."""

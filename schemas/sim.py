@@ -48,12 +48,15 @@ class SimScene(Message):
     """Whether every object came to rest before the reply."""
 
 
-class GroundTruthRequest(Message):
-    schema_name = "hitl.GroundTruthRequest"
-    schema_version = 1
+class CardMotion(Struct):
+    """How far an object's localization card moved between two moments (the trial measures of sec. 8.3.1)."""
 
-    with_mask: bool = False
-    """Also render the instance mask of the hand camera now."""
+    translation_m: float = Field(ge=0)
+    """Of the card's centre, in the table plane."""
+    rotation_rad: float = Field(ge=0)
+    """About the vertical."""
+    tilt_m: float = Field(ge=0)
+    """The largest rise of a corner."""
 
 
 class ObjectTruth(Struct):
@@ -65,11 +68,25 @@ class ObjectTruth(Struct):
     """Corners of the virtual localization card under the object (sec. 8.3.1)."""
     bounds_base: Array(np.float64, (2, 3))
     """Axis-aligned bounds (lo, hi) in B."""
+    motion: CardMotion | None = None
+    """The card's movement since the request's ``motion_since``; None without one, or for an object
+    that was not in it."""
+
+
+class GroundTruthRequest(Message):
+    schema_name = "hitl.GroundTruthRequest"
+    schema_version = 2
+
+    with_mask: bool = False
+    """Also render the instance mask of the hand camera now."""
+    motion_since: list[ObjectTruth] | None = Field(None, max_length=MAX_SCENE_OBJECTS)
+    """The objects of an earlier reply: each object of this reply then says how far its card moved
+    since (matched by instance id and name). The simulator computes the measure, so no client needs it."""
 
 
 class GroundTruth(Message):
     schema_name = "hitl.GroundTruth"
-    schema_version = 1
+    schema_version = 2
 
     stamp_s: float = Field(ge=0)
     objects: list[ObjectTruth]

@@ -31,20 +31,29 @@ from services.common.watch import ServiceWatch
 TASK_TIMEOUT_S = 600.0
 
 
+#: Longest the closed-gripper ground truth may still be on its way when the task has answered (s).
+SNAPSHOT_TIMEOUT_S = 2.0
+#: Which object moved most: translation plus this much per radian of rotation (1 rad ~ 5 cm) [choice].
+ROTATION_WEIGHT_M_PER_RAD = 0.05
+
+
 class MovementProbe:
-    """Ground-truth card corners of the objects when execution starts and right after the gripper
-    has closed (the simulated world only)."""
+    """How much the grasp moved the objects (the simulated world only): the ground truth when
+    execution starts, and right after the gripper has closed the card motion since then, which the
+    simulator measures (sec. 8.3.1) so that nothing here depends on it."""
 
     def __init__(self, session: zenoh.Session, robot: str) -> None:
         self.session, self.robot = session, robot
         self.before: GroundTruth | None = None
         self.closed: GroundTruth | None = None
         self._closing = False
+        self._taking: threading.Thread | None = None
         self._subscriber = session.declare_subscriber(keys.ARM_STATE.key(robot), self._on_state)
 
-    def snapshot(self) -> GroundTruth | None:
+    def snapshot(self, since: GroundTruth | None = None) -> GroundTruth | None:
+        request = GroundTruthRequest(motion_since=since.objects if since is not None else None)
         try:
-            return call(self.session, keys.SIM_GROUND_TRUTH.key(self.robot), GroundTruthRequest(), GroundTruth, 2.0)
+            return call(self.session, keys.SIM_GROUND_TRUTH.key(self.robot), request, GroundTruth, SNAPSHOT_TIMEOUT_S)
         except HitlError:
             return None
 
@@ -52,32 +61,30 @@ class MovementProbe:
         self.before, self._closing = self.snapshot(), False
 
     def _on_state(self, sample: zenoh.Sample) -> None:
-        if self.before is None or self.closed is not None:
+        if self.before is None or self._taking is not None:
             return
         state = codec.decode(sample.payload.to_bytes(), ArmState)
         if state.gripper_width_cmd_m == 0.0 and state.gripper_moving:
             self._closing = True
         elif self._closing and not state.gripper_moving:
-            threading.Thread(target=self._take_closed, daemon=True).start()  # not on a zenoh thread
-            self._closing = False
+            self._taking = threading.Thread(target=self._take_closed, daemon=True)  # not on a zenoh thread
+            self._taking.start()
 
     def _take_closed(self) -> None:
-        if self.closed is None:
-            self.closed = self.snapshot()
+        self.closed = self.snapshot(since=self.before)
 
     def movement(self, name: str | None) -> dict:
         """translation_m, rotation_deg, tilt_m of the object that moved most, or {}."""
-        from services.sim.trial import card_motion  # evaluation only: the sim's own measure
-
-        if self.before is None or self.closed is None:
+        if self._taking is not None:
+            self._taking.join(SNAPSHOT_TIMEOUT_S)
+        if self.closed is None:
             return {}
-        best = None
-        for a, b in zip(self.before.objects, self.closed.objects):
-            t, r, tilt = card_motion(a.card_corners_base, b.card_corners_base)
-            if best is None or t + r * 0.05 > best[0] + best[1] * 0.05:
-                best = (t, r, tilt, a.name)
-        return {"translation_m": best[0], "rotation_deg": float(np.degrees(best[1])), "tilt_m": best[2],
-                "moved_object": best[3]}
+        moved = [o for o in self.closed.objects if o.motion is not None]
+        if not moved:
+            return {}
+        most = max(moved, key=lambda o: o.motion.translation_m + o.motion.rotation_rad * ROTATION_WEIGHT_M_PER_RAD)
+        return {"translation_m": most.motion.translation_m, "rotation_deg": float(np.degrees(most.motion.rotation_rad)),
+                "tilt_m": most.motion.tilt_m, "moved_object": most.name}
 
     def close(self) -> None:
         self._subscriber.undeclare()
@@ -122,7 +129,6 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
         reply = call(session, keys.ORCHESTRATOR_TASK.key(robot), request, TaskReply, TASK_TIMEOUT_S)
     finally:
         subscriber.undeclare()
-    time.sleep(0.1)  # the closed-gripper snapshot may still be on its way
     result = {"task_id": reply.task_id, "path": reply.path, "success": reply.success, "message": reply.message,
               "name": reply.name, "stages_s": {s.stage: round(s.seconds, 4) for s in reply.stages},
               "total_s": round(time.monotonic() - start, 3)}

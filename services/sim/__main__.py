@@ -4,9 +4,12 @@
     python -m services.sim trials --objects all --seeds 5 --out DIR
     python -m services.sim objects
     python -m services.sim capture --objects mug,banana --seed 1 --out DIR
+    python -m services.sim export-models DIR [--objects mug,banana|all] [--seed S]
 
 A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
-with the base frame) so that a ``--grasp`` given in the base frame is easy to aim.
+with the base frame) so that a ``--grasp`` given in the base frame is easy to aim. ``export-models``
+writes the meshes of the objects of scene ``--seed`` (their sizes are drawn from the seed, as in
+``SimWorld.reset``) for ``python -m services.vision.known add NAME --mesh FILE``.
 """
 from __future__ import annotations
 
@@ -21,7 +24,7 @@ import numpy as np
 from services.sim.objects import LIBRARY, MeshObject, load_object_config
 from services.sim.serve import add_serve_parser
 from services.sim.trial import TrialResult, pose_from_xyz_xyzw, run_batch, summarize, trial_on_object
-from services.sim.world import CommandError, SimWorld
+from services.sim.world import CommandError, SimWorld, scene_specs
 
 
 def _user_objects(args: argparse.Namespace) -> dict[str, MeshObject]:
@@ -93,12 +96,24 @@ def cmd_capture(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     with SimWorld(user_objects=_user_objects(args)) as world:
         world.reset(args.seed, args.objects.split(","))
-        for i, f in enumerate(world.capture(args.frames)):
+        frames, instance_ids = world.capture_with_ids(args.frames)
+        for i, (f, ids) in enumerate(zip(frames, instance_ids)):
             cv2.imwrite(str(out / f"rgb_{i}.png"), cv2.cvtColor(f.color_rgb, cv2.COLOR_RGB2BGR))
             cv2.imwrite(str(out / f"depth_mm_{i}.png"), np.round(f.depth_m * 1000).astype(np.uint16))
             np.savez_compressed(out / f"frame_{i}.npz", color_rgb=f.color_rgb, depth_m=f.depth_m,
-                                instance_ids=f.instance_ids, K=f.intrinsics.matrix(), T_base_cam=f.T_base_cam)
+                                instance_ids=ids, K=f.intrinsics.matrix(), T_base_cam=f.T_base_cam)
     print(f"-> {out}")
+    return 0
+
+
+def cmd_export_models(args: argparse.Namespace) -> int:
+    from services.sim.meshes import export_models  # open3d: only this command needs it
+
+    user = _user_objects(args)
+    names = sorted(LIBRARY) + sorted(user) if args.objects == "all" else args.objects.split(",")
+    files = export_models(scene_specs(args.seed, names, user), args.dir)
+    for name, path in files.items():
+        print(f"python -m services.vision.known add {name} --mesh {path}")
     return 0
 
 
@@ -138,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=1)
     p.add_argument("--out", required=True)
     p.set_defaults(func=cmd_capture)
+
+    p = sub.add_parser("export-models", help="write the objects' meshes for python -m services.vision.known add")
+    p.add_argument("dir", help="output folder (one <name>.ply per object, metres, object frame)")
+    p.add_argument("--objects", default="all", help="'all' or comma-separated names (default: all)")
+    p.add_argument("--seed", type=int, default=0, help="the scene seed the objects' sizes are drawn from")
+    p.set_defaults(func=cmd_export_models)
     return parser
 
 

@@ -3,8 +3,10 @@
 Frames: the camera optical frame C (z forward, x right, y down). MuJoCo cameras look along their
 -z with y up, so C = MuJoCo camera frame rotated 180 deg about x (``R_MJCAM_OPTICAL``).
 Depth images hold z-depth along the optical axis in metres, 0 where the sensor has no reading
-(the RealSense convention). Instance ids: 0 = table and background, -1 = the robot itself,
-1..N = the scene's objects in the order they were given to ``SimWorld.reset``.
+(the RealSense convention). Frames are :class:`services.core.frames.RGBD`, as from any camera; the
+ground-truth instance ids travel beside them (``SimWorld.capture_with_ids``), for evaluation only:
+0 = table and background, -1 = the robot itself, 1..N = the scene's objects in the order they were
+given to ``SimWorld.reset``.
 """
 from __future__ import annotations
 
@@ -15,32 +17,15 @@ import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from schemas.sensing import Intrinsics
+
 BACKGROUND_ID = 0
 ROBOT_ID = -1
 
 
-@dataclass(frozen=True)
-class Intrinsics:
-    """Pinhole intrinsics (same field names as schemas.sensing.Intrinsics)."""
-
-    width_px: int
-    height_px: int
-    fx_px: float
-    fy_px: float
-    cx_px: float
-    cy_px: float
-
-    @property
-    def fovy_deg(self) -> float:
-        return float(np.degrees(2 * np.arctan2(self.height_px / 2, self.fy_px)))
-
-    def matrix(self) -> np.ndarray:
-        return np.array([[self.fx_px, 0, self.cx_px], [0, self.fy_px, self.cy_px], [0, 0, 1.0]])
-
-
 #: D435 colour stream at 640x480 (data sheet: 69 x 42 deg FOV -> fx = fy ~ 615 px). MuJoCo renders
 #: square pixels with the principal point at the image centre, so cx, cy are exactly centred.
-D435_COLOR_640x480 = Intrinsics(640, 480, 615.0, 615.0, 320.0, 240.0)
+D435_COLOR_640x480 = Intrinsics(width_px=640, height_px=480, fx_px=615.0, fy_px=615.0, cx_px=320.0, cy_px=240.0)
 
 #: Where the camera sits on the gripper (T_gripper_cam): beside the housing, just behind the palm
 #: plane (so the housing does not block the view), 50 mm off the finger axis along +y and tilted
@@ -116,17 +101,13 @@ class DepthNoise:
         return np.where(valid & ~holes, noisy, 0).astype(np.float32)
 
 
-@dataclass(frozen=True)
-class Frame:
-    """One rendered RGB-D frame with per-pixel instance ids (field names as schemas.sensing.RGBDFrame)."""
-
-    camera: str
-    stamp_s: float
-    intrinsics: Intrinsics
-    color_rgb: np.ndarray      # (H, W, 3) uint8
-    depth_m: np.ndarray        # (H, W) float32, 0 = no reading
-    instance_ids: np.ndarray   # (H, W) int32, see the module docstring
-    T_base_cam: np.ndarray     # (4, 4) optical frame C in base frame B
+def check_renderable(k: Intrinsics) -> None:
+    """MuJoCo renders square pixels with the principal point at the image centre; other intrinsics
+    would describe frames the renderer does not make."""
+    if k.fx_px != k.fy_px or (k.cx_px, k.cy_px) != (k.width_px / 2, k.height_px / 2):
+        raise ValueError(f"intrinsics: the simulated camera needs fx_px == fy_px and (cx_px, cy_px) at the image "
+                         f"centre ({k.width_px / 2}, {k.height_px / 2}), got fx_px={k.fx_px}, fy_px={k.fy_px}, "
+                         f"cx_px={k.cx_px}, cy_px={k.cy_px}")
 
 
 class Renderer:

@@ -32,15 +32,14 @@ from schemas import keys
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
 from schemas.errors import BadRequest, NotFound, Unavailable, Unsafe
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
-from schemas.sensing import Intrinsics, RGBDFrame
-from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
+from schemas.sim import CardMotion, GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 from services.common.config import ServiceConfig, add_settings_flags, add_zenoh_flags
 from services.common.main import settings_from_args
 from services.common.service import Service, stop_on_signals
 from services.common.watch import ServiceWatch
 from services.sim import world as sim_world
-from services.sim.camera import Frame
 from services.sim.objects import load_object_config
+from services.sim.trial import card_motion
 
 log = logging.getLogger("hitl.sim")
 T = TypeVar("T")
@@ -64,15 +63,11 @@ class SimConfig(ServiceConfig):
     """TOML file of user mesh objects (see services/sim/objects.py)."""
 
 
-def intrinsics_message(frame: Frame) -> Intrinsics:
-    k = frame.intrinsics
-    return Intrinsics(width_px=k.width_px, height_px=k.height_px, fx_px=k.fx_px, fy_px=k.fy_px, cx_px=k.cx_px, cy_px=k.cy_px)
-
-
-def frame_message(frame: Frame) -> RGBDFrame:
-    return RGBDFrame(camera=frame.camera, stamp_s=frame.stamp_s, intrinsics=intrinsics_message(frame),
-                     color_rgb=frame.color_rgb, depth_m=frame.depth_m,
-                     T_base_cam=Pose.from_matrix(frame.T_base_cam, FRAME_BASE, FRAME_CAMERA))
+def _card_motion(before: np.ndarray | None, after: np.ndarray) -> CardMotion | None:
+    if before is None:
+        return None
+    translation_m, rotation_rad, tilt_m = card_motion(before, after)
+    return CardMotion(translation_m=translation_m, rotation_rad=rotation_rad, tilt_m=tilt_m)
 
 
 def state_message(s: sim_world.ArmState) -> ArmState:
@@ -120,7 +115,7 @@ class SimDriver:
             last = now
             self.arm.put(state_message(self.world.arm_state()))
             if frame_period and now >= next_frame:
-                self.camera.put(frame_message(self.world.capture(1)[0]))
+                self.camera.put(self.world.capture(1)[0].to_message())
                 next_frame = now + frame_period
             # Sleep until the next state tick, or until a job arrives.
             self._wake.wait(max(0.0, state_period - (time.monotonic() - now)))
@@ -161,7 +156,7 @@ class SimDriver:
     # -- handlers -------------------------------------------------------------------------------
     def capture(self, request: CaptureRequest) -> RGBDBurst:
         frames = self.in_world(lambda: self.world.capture(request.n_frames))
-        return RGBDBurst(frames=[frame_message(f) for f in frames])
+        return RGBDBurst(frames=[f.to_message() for f in frames])
 
     def command(self, request: ArmCommand) -> ArmCommandReply:
         cmd = request.command
@@ -212,9 +207,12 @@ class SimDriver:
             return self.world.ground_truth(), self.world.time_s, mask, T_base_cam
 
         truth, stamp, mask, T_base_cam = self.in_world(read)
+        since = {(o.instance_id, o.name): o.card_corners_base for o in request.motion_since or ()}
         objects = [ObjectTruth(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
                                T_base_obj=Pose.from_matrix(o.T_base_obj, FRAME_BASE, f"object_{o.instance_id}"),
-                               card_corners_base=o.card_corners_base, bounds_base=o.bounds_base) for o in truth]
+                               card_corners_base=o.card_corners_base, bounds_base=o.bounds_base,
+                               motion=_card_motion(since.get((o.instance_id, o.name)), o.card_corners_base))
+                   for o in truth]
         return GroundTruth(stamp_s=stamp, objects=objects, instance_ids=mask, T_base_cam=T_base_cam)
 
 

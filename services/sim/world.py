@@ -18,8 +18,10 @@ import mujoco
 import numpy as np
 
 from services.core.gripper import GRIPPER, Gripper2F85
+from schemas.sensing import Intrinsics
+from services.core.frames import RGBD
 from services.sim.camera import (BACKGROUND_ID, D435_COLOR_640x480, R_MJCAM_OPTICAL, ROBOT_ID, DepthNoise,
-                                 Frame, Intrinsics, Renderer, T_gripper_cam_default)
+                                 Renderer, T_gripper_cam_default, check_renderable)
 from services.sim.objects import Geom, MeshObject, ObjectSpec, make_object
 
 TABLE_TOP_Z_M = 0.0
@@ -265,6 +267,7 @@ class SimWorld:
                  intrinsics: Intrinsics = D435_COLOR_640x480, noise: DepthNoise = DepthNoise(),
                  T_gripper_cam: np.ndarray | None = None, timestep_s: float = TIMESTEP_S,
                  user_objects: dict[str, MeshObject] | None = None):
+        check_renderable(intrinsics)
         self.gripper_geometry = gripper
         self.limits = limits
         self.intrinsics = intrinsics
@@ -674,19 +677,26 @@ class SimWorld:
         T[:3, 3] = self.data.cam_xpos[cam]
         return T
 
-    def capture(self, n_frames: int = 1) -> list[Frame]:
+    def capture(self, n_frames: int = 1) -> list[RGBD]:
         """A burst of n_frames at the camera frame rate (the world runs on between frames)."""
+        return self.capture_with_ids(n_frames)[0]
+
+    def capture_with_ids(self, n_frames: int = 1) -> tuple[list[RGBD], list[np.ndarray]]:
+        """A burst as :meth:`capture`, and beside each frame its ground-truth instance ids ((H, W) int32,
+        see services/sim/camera.py): for evaluation, never for a service to plan with."""
         if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or \
                 not 1 <= n_frames <= MAX_BURST_FRAMES:
             raise CommandError(f"n_frames must be an integer in [1, {MAX_BURST_FRAMES}], got {n_frames!r}")
-        frames = []
+        frames, instance_ids = [], []
         for i in range(n_frames):
             if i:
                 self.step(1 / CAMERA_FPS)
             rgb, depth, ids, luma = self.render_clean()
-            depth_noisy = self.noise.apply(self._sensor_rng, depth, ids, luma)
-            frames.append(Frame(CAMERA_NAME, self.time_s, self.intrinsics, rgb, depth_noisy, ids, self.T_base_cam()))
-        return frames
+            frames.append(RGBD(color_rgb=rgb, depth_m=self.noise.apply(self._sensor_rng, depth, ids, luma),
+                               intrinsics=self.intrinsics, T_base_cam=self.T_base_cam(), stamp_s=self.time_s,
+                               camera=CAMERA_NAME))
+            instance_ids.append(ids)
+        return frames, instance_ids
 
     def render_clean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(rgb, exact z-depth, instance ids, surface albedo luma) of the camera now, before sensor noise."""

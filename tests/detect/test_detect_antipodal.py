@@ -1,6 +1,8 @@
 """The antipodal detector (sec. 5.1) on simulated frames, its collision check, and bad input."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,8 +11,7 @@ from services.detect.antipodal import AntipodalDetector, NoGraspReason, collisio
 from services.detect.detector import DetectInputError, GraspDetector, square_mask
 from services.detect.filtering import filter_grasps
 from services.sim.world import TABLE_TOP_Z_M, SimWorld
-from services.core.frames import RGBD
-from tests.detect.detect_scenes import capture, click_center, click_nearest, rgbd_of
+from tests.detect.detect_scenes import capture, click_center, click_nearest
 
 
 @pytest.fixture(scope="module")
@@ -33,9 +34,8 @@ def _rigid(T: np.ndarray) -> bool:
 @pytest.mark.parametrize("name, click, seed", [("box_long", click_center, 0), ("bottle", click_center, 1),
                                                ("cup", click_nearest, 2), ("can", click_center, 3)])
 def test_grasps_in_several_direction_categories(world, detector, name, click, seed):
-    _, frame = capture(world, seed, [name])
-    rgbd = rgbd_of(frame)
-    grasps = detector.detect(rgbd, click(frame, 1))
+    _, frame, ids = capture(world, seed, [name])
+    grasps = detector.detect(frame, click(frame, ids, 1))
     assert grasps, f"no grasp for a {name}"
     for g in grasps:
         assert 0.0 <= g.score <= 1.0 and _rigid(g.T_cam_gripper)
@@ -54,8 +54,8 @@ def test_grasps_in_several_direction_categories(world, detector, name, click, se
 
 def test_contacts_lie_on_the_selected_object(world, detector):
     # Every contact is within a few mm of the object's true bounds, and the fingers close across them.
-    (state,), frame = capture(world, 4, ["box_tall"])
-    grasps = detector.detect(rgbd_of(frame), click_center(frame, 1))
+    (state,), frame, ids = capture(world, 4, ["box_tall"])
+    grasps = detector.detect(frame, click_center(frame, ids, 1))
     assert grasps
     lo, hi = state.bounds_base
     for g in grasps:
@@ -72,19 +72,19 @@ def test_contacts_lie_on_the_selected_object(world, detector):
     ("spoon", NoGraspReason.NOTHING_SELECTED),            # a 3 mm handle: within the support's band
 ])
 def test_no_grasp_for_thin_flat_objects(world, detector, name, reason):
-    _, frame = capture(world, 5, [name])
-    report = detector.detect_report(rgbd_of(frame), click_center(frame, 1))
+    _, frame, ids = capture(world, 5, [name])
+    report = detector.detect_report(frame, click_center(frame, ids, 1))
     assert report.grasps == [] and report.reason == reason
     if reason == NoGraspReason.THIN_OBJECT:
         assert report.object_height_m < 0.02
-    assert detector.detect(rgbd_of(frame), click_center(frame, 1)) == []
+    assert detector.detect(frame, click_center(frame, ids, 1)) == []
 
 
 def test_no_grasp_on_the_bare_table(world, detector):
-    _, frame = capture(world, 0, ["box_cube"])
-    rows, cols = np.nonzero(frame.instance_ids == 0)
+    _, frame, ids = capture(world, 0, ["box_cube"])
+    rows, cols = np.nonzero(ids == 0)
     far = np.argmax((rows - 240.0) ** 2 + (cols - 320.0) ** 2 < 1e9)   # first table pixel, far from the box
-    report = detector.detect_report(rgbd_of(frame), (int(cols[far]), int(rows[far])))
+    report = detector.detect_report(frame, (int(cols[far]), int(rows[far])))
     assert report.grasps == [] and report.reason == NoGraspReason.NOTHING_SELECTED
 
 
@@ -99,23 +99,14 @@ def test_no_grasp_without_a_support_plane(detector, frame_rgbd):
 
 
 def test_detection_is_deterministic_and_works_without_a_camera_pose(world, detector):
-    _, frame = capture(world, 6, ["box_cube"])
-    px = click_center(frame, 1)
-    a = detector.detect(rgbd_of(frame), px)
-    b = detector.detect(rgbd_of(frame, with_pose=False), px)
+    _, frame, ids = capture(world, 6, ["box_cube"])
+    px = click_center(frame, ids, 1)
+    a = detector.detect(frame, px)
+    b = detector.detect(replace(frame, T_base_cam=None), px)
     assert a and len(a) == len(b)
     for ga, gb in zip(a, b):
         np.testing.assert_allclose(ga.T_cam_gripper, gb.T_cam_gripper, atol=1e-9)
     assert isinstance(detector, GraspDetector)
-
-
-def _points_cam(frame) -> tuple[np.ndarray, np.ndarray]:
-    """Every valid pixel's point in C and its ground-truth instance id."""
-    k = frame.intrinsics
-    rows, cols = np.nonzero(frame.depth_m > 0)
-    z = frame.depth_m[rows, cols].astype(float)
-    return (np.column_stack([(cols - k.cx_px) * z / k.fx_px, (rows - k.cy_px) * z / k.fy_px, z]),
-            frame.instance_ids[rows, cols])
 
 
 def _hits(g, others_cam: np.ndarray, T_base_cam: np.ndarray) -> bool:
@@ -131,15 +122,14 @@ def _hits(g, others_cam: np.ndarray, T_base_cam: np.ndarray) -> bool:
 
 
 def test_returned_grasps_clear_the_table_and_the_neighbours(world, detector):
-    states, frame = capture(world, 3, ["box_cube", "bottle", "can", "box_long"], placement="random")
-    rgbd = rgbd_of(frame)
-    points_cam, ids = _points_cam(frame)
+    states, frame, image_ids = capture(world, 3, ["box_cube", "bottle", "can", "box_long"], placement="random")
+    points_cam, ids = frame.points_cam(), image_ids[frame.depth_m > 0]     # every valid pixel's point and id
     checked = 0
     for target in range(1, len(states) + 1):
-        if (frame.instance_ids == target).sum() < 2000:
+        if (image_ids == target).sum() < 2000:
             continue                                     # hardly in view
         others = points_cam[(ids > 0) & (ids != target)]
-        for g in detector.detect(rgbd, click_center(frame, target)):
+        for g in detector.detect(frame, click_center(frame, image_ids, target)):
             assert not _hits(g, others, frame.T_base_cam)
             checked += 1
     assert checked >= 20
@@ -148,13 +138,12 @@ def test_returned_grasps_clear_the_table_and_the_neighbours(world, detector):
 def test_collision_checking_removes_grasps_that_would_hit_a_close_neighbour(world, detector):
     # Two boxes a few cm apart. Detected on a cloud without the neighbour, many grasps would hit it;
     # on the real scene none does, and grasps remain.
-    _, frame = capture(world, 0, ["box_cube", "box_tall"], placement="random", region_half_m=(0.05, 0.05))
-    rgbd = rgbd_of(frame)
-    points_cam, ids = _points_cam(frame)
+    _, frame, image_ids = capture(world, 0, ["box_cube", "box_tall"], placement="random", region_half_m=(0.05, 0.05))
+    points_cam, ids = frame.points_cam(), image_ids[frame.depth_m > 0]     # every valid pixel's point and id
     neighbour = points_cam[ids == 2]
-    px = click_center(frame, 1)
-    blind = detector.detect(rgbd, px, scene_points_cam=points_cam[ids != 2])
-    seeing = detector.detect(rgbd, px)
+    px = click_center(frame, image_ids, 1)
+    blind = detector.detect(frame, px, scene_points_cam=points_cam[ids != 2])
+    seeing = detector.detect(frame, px)
     assert sum(_hits(g, neighbour, frame.T_base_cam) for g in blind) >= 10
     assert seeing and not any(_hits(g, neighbour, frame.T_base_cam) for g in seeing)
 
@@ -210,8 +199,7 @@ def test_collision_check_rejects_fingers_and_palm_on_the_table_or_a_neighbour():
 
 @pytest.fixture(scope="module")
 def frame_rgbd(world):
-    _, frame = capture(world, 0, ["box_cube"])
-    return rgbd_of(frame)
+    return capture(world, 0, ["box_cube"])[1]
 
 
 @pytest.mark.parametrize("px, message", [
@@ -227,17 +215,17 @@ def test_bad_pixels_raise_one_clear_error(detector, frame_rgbd, px, message):
 def test_no_depth_at_the_pixel_and_bad_frames_raise_the_same_error(detector, frame_rgbd):
     depth = frame_rgbd.depth_m.copy()
     depth[100:140, 100:140] = 0.0
-    holed = RGBD(frame_rgbd.color_rgb, depth, frame_rgbd.intrinsics, frame_rgbd.T_base_cam)
+    holed = replace(frame_rgbd, depth_m=depth)
     with pytest.raises(DetectInputError, match="no depth reading"):
         detector.detect(holed, (120, 120))
     depth_nan = frame_rgbd.depth_m.copy()
     depth_nan[5, 5] = np.nan
     with pytest.raises(DetectInputError, match="non-finite"):
-        detector.detect(RGBD(frame_rgbd.color_rgb, depth_nan, frame_rgbd.intrinsics, frame_rgbd.T_base_cam), (320, 240))
+        detector.detect(replace(frame_rgbd, depth_m=depth_nan), (320, 240))
     bad_pose = frame_rgbd.T_base_cam.copy()
     bad_pose[0, 0] = np.inf
     with pytest.raises(DetectInputError, match="T_base_cam"):
-        detector.detect(RGBD(frame_rgbd.color_rgb, frame_rgbd.depth_m, frame_rgbd.intrinsics, bad_pose), (320, 240))
+        detector.detect(replace(frame_rgbd, T_base_cam=bad_pose), (320, 240))
     with pytest.raises(DetectInputError, match=r"\(N, 3\)"):
         detector.detect(frame_rgbd, (320, 240), scene_points_cam=np.zeros((10, 2)))
     with pytest.raises(DetectInputError, match="non-finite"):

@@ -38,12 +38,12 @@ def record(folder: Path, frames, with_poses: bool, first_number: int = 0) -> Pat
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     with SimWorld() as world:
-        _, box = capture(world, 0, ["box_cube"])
-        _, phone = capture(world, 5, ["cell_phone"])
+        _, box, box_ids = capture(world, 0, ["box_cube"])
+        _, phone, phone_ids = capture(world, 5, ["cell_phone"])
     root = tmp_path_factory.mktemp("replay")
-    return {"posed": (record(root / "posed", [phone, box], True, first_number=7), click_center(box, 1)),
-            "bare": (record(root / "bare", [box], False), click_center(box, 1)),
-            "phone": (record(root / "phone", [phone], True), click_center(phone, 1))}
+    return {"posed": (record(root / "posed", [phone, box], True, first_number=7), click_center(box, box_ids, 1)),
+            "bare": (record(root / "bare", [box], False), click_center(box, box_ids, 1)),
+            "phone": (record(root / "phone", [phone], True), click_center(phone, phone_ids, 1))}
 
 
 def run(capsys, *argv) -> tuple[int, str, str]:

@@ -7,7 +7,7 @@ from services.detect.antipodal import AntipodalDetector
 from services.detect.filtering import filter_grasps
 from services.sim.trial import run_trial
 from services.sim.world import SimWorld
-from tests.detect.detect_scenes import capture, click_center, click_nearest, rgbd_of
+from tests.detect.detect_scenes import capture, click_center, click_nearest
 
 
 @pytest.fixture(scope="module")
@@ -20,8 +20,8 @@ def world():
                                                ("bottle", 1, click_center), ("bottle", 2, click_center),
                                                ("cup", 1, click_nearest)])
 def test_the_best_detected_grasp_lifts_the_object(world, name, seed, click):
-    _, frame = capture(world, seed, [name])
-    grasps = AntipodalDetector().detect(rgbd_of(frame), click(frame, 1))
+    _, frame, ids = capture(world, seed, [name])
+    grasps = AntipodalDetector().detect(frame, click(frame, ids, 1))
     best = filter_grasps(grasps, frame.T_base_cam).best
     assert best, f"no grasp for a {name}"
     world.reset(seed, [name], placement="center")        # the same scene, untouched

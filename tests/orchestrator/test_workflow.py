@@ -23,7 +23,7 @@ from services.motion.wiring import MotionConfig
 from services.sim.world import scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.grasps import axis_grasps
-from services.vision.known.sim_models import mesh_of_spec
+from services.sim.meshes import mesh_of_spec
 from tests.conftest import REPO, wait_for_token
 from tests.sim.test_sim_service import StateLog
 

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from schemas.sensing import Intrinsics
+from services.core.frames import RGBD
 from services.sim.camera import BACKGROUND_ID, D435_COLOR_640x480, DepthNoise
 from services.sim.world import TABLE_TOP_Z_M, SimWorld, T_home
 
@@ -33,13 +35,28 @@ def _table_depth(frame) -> np.ndarray:
     return (TABLE_TOP_Z_M - o[2]) / (rays_C @ R.T)[..., 2]
 
 
-@pytest.mark.parametrize("height_m", [0.3, 0.6])
-def test_depth_of_a_plane_matches_the_noise_model(world, height_m):
+#: Another camera than the default: a narrower view at a quarter of the pixels.
+NARROW_320x240 = Intrinsics(width_px=320, height_px=240, fx_px=400.0, fy_px=400.0, cx_px=160.0, cy_px=120.0)
+
+
+@pytest.fixture(scope="module")
+def narrow_world():
+    with SimWorld(intrinsics=NARROW_320x240) as w:
+        yield w
+
+
+@pytest.mark.parametrize("height_m, camera", [(0.3, "default"), (0.6, "default"), (0.4, "narrow")])
+def test_depth_of_a_plane_matches_the_noise_model(world, narrow_world, height_m, camera):
+    # The frame's intrinsics are the ones the image was rendered with (a wrong field of view would
+    # put the plane at the wrong depth away from the image centre).
+    world = narrow_world if camera == "narrow" else world
     world.reset(0, [])
     _look_down_from(world, height_m)
-    (frame,) = world.capture(1)
+    (frame,), (ids,) = world.capture_with_ids(1)
+    assert frame.intrinsics == world.intrinsics and frame.depth_m.shape == (world.intrinsics.height_px,
+                                                                            world.intrinsics.width_px)
     truth = _table_depth(frame)
-    table = (frame.instance_ids == BACKGROUND_ID) & (frame.depth_m > 0)
+    table = (ids == BACKGROUND_ID) & (frame.depth_m > 0)
     assert table.mean() > 0.9                     # a bare table: almost every pixel reads
     err = (frame.depth_m - truth)[table]
     sigma = world.noise.sigma_m(truth[table])
@@ -88,11 +105,11 @@ def test_instance_masks_cover_the_visible_objects(world):
     names = ["box_cube", "cell_phone", "box_flat"]
     world.reset(5, names)
     _look_down_from(world, 0.45)
-    (frame,) = world.capture(1)
-    assert frame.instance_ids.dtype == np.int32
+    (frame,), (ids,) = world.capture_with_ids(1)
+    assert ids.dtype == np.int32 and ids.shape == frame.depth_m.shape
     for k in range(len(names)):
         top, whole = _box_top_and_silhouette(world, k, frame)
-        mask = frame.instance_ids == k + 1
+        mask = ids == k + 1
         assert top.sum() > 500, names[k]                     # in view and not tiny
         assert mask[top].mean() > 0.98, names[k]             # the whole visible top face is labelled ...
         assert (mask & ~whole).sum() < 0.01 * mask.sum(), names[k]   # ... and nothing outside the box is
@@ -100,8 +117,8 @@ def test_instance_masks_cover_the_visible_objects(world):
 
 def test_capture_burst_has_fresh_noise_and_the_camera_pose(world):
     world.reset(2, ["mug"])
-    frames = world.capture(3)
-    assert len(frames) == 3
+    frames, ids = world.capture_with_ids(3)
+    assert len(frames) == len(ids) == 3 and all(isinstance(f, RGBD) for f in frames)
     assert frames[0].stamp_s < frames[1].stamp_s < frames[2].stamp_s
     f = frames[0]
     K = D435_COLOR_640x480
@@ -110,4 +127,22 @@ def test_capture_burst_has_fresh_noise_and_the_camera_pose(world):
     assert not np.array_equal(frames[0].depth_m, frames[1].depth_m)      # each frame its own noise
     T_expected = world.arm_state().T_base_gripper @ world.T_gripper_cam
     np.testing.assert_allclose(f.T_base_cam, T_expected, atol=1e-3)
-    assert (frames[0].instance_ids == 1).sum() > 1000                    # the mug is in view from home
+    assert (ids[0] == 1).sum() > 1000                                    # the mug is in view from home
+    assert f.camera == "hand" and f.intrinsics == K
+
+
+def test_a_frame_goes_to_the_wire_and_back_unchanged(world):
+    world.reset(2, ["mug"])
+    (frame,) = world.capture(1)
+    back = RGBD.from_message(frame.to_message())
+    assert (back.camera, back.stamp_s, back.intrinsics) == (frame.camera, frame.stamp_s, frame.intrinsics)
+    np.testing.assert_array_equal(back.color_rgb, frame.color_rgb)
+    np.testing.assert_array_equal(back.depth_m, frame.depth_m)
+    np.testing.assert_allclose(back.T_base_cam, frame.T_base_cam, atol=1e-9)
+
+
+@pytest.mark.parametrize("change", [{"fy_px": 600.0}, {"cx_px": 300.0}, {"cy_px": 250.0}])
+def test_intrinsics_the_renderer_cannot_make_are_refused(change):
+    k = D435_COLOR_640x480.model_copy(update=change)
+    with pytest.raises(ValueError, match="fx_px == fy_px"):
+        SimWorld(intrinsics=k)

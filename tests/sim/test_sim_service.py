@@ -20,6 +20,8 @@ from schemas.geometry import Pose
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.common.config import client_of
+from services.core.frames import RGBD
+from services.sim.camera import D435_COLOR_640x480
 from tests.conftest import REPO, wait_for_token
 
 DOWN = (1.0, 0.0, 0.0, 0.0)  # gripper z (approach) pointing down: 180 deg about x
@@ -82,6 +84,7 @@ def test_capture_returns_a_burst(sim):
     assert stamps == sorted(stamps) and stamps[2] - stamps[0] == pytest.approx(2 / 30, abs=0.005)
     frame = burst.frames[0]
     assert frame.color_rgb.shape == (480, 640, 3) and frame.depth_m.shape == (480, 640)
+    assert RGBD.from_message(frame).intrinsics == D435_COLOR_640x480 and frame.camera == "hand"
     valid = frame.depth_m[frame.depth_m > 0]
     assert valid.size > 0.5 * frame.depth_m.size and 0.1 < np.median(valid) < 1.0
 
@@ -176,3 +179,22 @@ def test_reset_is_seeded_and_ground_truth_has_masks(sim):
     with pytest.raises(RemoteError) as err:
         call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=1, objects=["unicorn"]), SimScene, 30)
     assert err.value.code == ErrorCode.NOT_FOUND
+
+
+def test_ground_truth_measures_the_card_motion_since_an_earlier_reply(sim):
+    # The sec. 8.3.1 measure is the simulator's: a client hands back an earlier reply and reads the motion.
+    reset = lambda seed: call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=seed, objects=["mug", "box_long"]), SimScene, 30)
+    truth = lambda since=None: call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(motion_since=since),
+                                    GroundTruth, 30)
+    reset(5)
+    before = truth()
+    assert all(o.motion is None for o in before.objects)
+    still = truth(before.objects)
+    assert all(o.motion.translation_m < 1e-4 and o.motion.rotation_rad < 1e-3 and o.motion.tilt_m < 1e-4
+               for o in still.objects)
+    reset(6)                                  # the same objects elsewhere: as if the gripper had pushed them
+    moved = truth(before.objects[:1])
+    mug, box = moved.objects
+    assert mug.motion is not None and box.motion is None          # the box was not in the earlier reply
+    centre = lambda o: o.card_corners_base.mean(0)[:2]
+    assert mug.motion.translation_m == pytest.approx(np.linalg.norm(centre(mug) - centre(before.objects[0])))

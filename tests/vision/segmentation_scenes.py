@@ -16,7 +16,7 @@ import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.objects import Geom, make_object
 from services.sim.world import SimWorld
 from services.core.frames import RGBD
-from services.vision.segmentation.evaluation import contact_gaps_m, look_at, rgbd_of, touching_scene
+from services.sim.evaluation import contact_gaps_m, look_at, touching_scene
 
 #: Cluttered scenes where objects touch: (seed, objects). Mixed categories, a phone lying flat in each.
 CLUTTER = ((11, ("mug", "cell_phone", "box_cube", "tennis_ball", "banana")),
@@ -48,8 +48,8 @@ def _view(world: SimWorld, center: np.ndarray, elevation_deg: float, azimuth_deg
     eye = center + distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     world.move_to(look_at(eye, center, world.T_gripper_cam), 0.5)
     assert world.run_until_idle()
-    frames = world.capture(n_frames)
-    return View(tuple(rgbd_of(f) for f in frames), tuple(f.instance_ids for f in frames),
+    frames, instance_ids = world.capture_with_ids(n_frames)
+    return View(tuple(frames), tuple(instance_ids),
                 tuple(g.name for g in gt), tuple(float(g.bounds_base[1, 2] - g.bounds_base[0, 2]) for g in gt),
                 tuple(contact_gaps_m(world)) if len(gt) > 1 else (np.inf,))
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from services.sim.camera import D435_COLOR_640x480, DepthNoise
 from services.vision.calibration import (CalibrationError, calibrate, camera_pose, load_extrinsic, load_samples, main,
                                          pattern_in_camera, pattern_pose_from_gripper)
-from services.vision.known.sim_models import look_at
+from services.sim.evaluation import look_at
 
 K = D435_COLOR_640x480
 GRIPPER_AT_PATTERN_M = (0.55, 0.05, 0.0)          # eq. 4.3: where the gripper held the pattern

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.world import SimWorld
 from services.vision.fusion import CROP_RADIUS_M, FusionError, ViewCache, fuse_views
-from services.vision.known.sim_models import look_at, mesh_of_spec, rgbd_of
+from services.sim.evaluation import look_at
+from services.sim.meshes import mesh_of_spec
 
 SCENE = ["box_long", "mug", "bottle"]
 MUG = 1                      # index of the selected object in SCENE
@@ -30,9 +31,9 @@ def views():
         for eye in VIEW_EYES_M:
             world.move_to(look_at(eye, center, world.T_gripper_cam), speed_mps=0.5)
             assert world.run_until_idle()
-            (frame,) = world.capture(1)
-            frames.append(rgbd_of(frame))
-            masks.append(frame.instance_ids == MUG + 1)
+            (frame,), (ids,) = world.capture_with_ids(1)
+            frames.append(frame)
+            masks.append(ids == MUG + 1)
         mesh = mesh_of_spec(world.objects[MUG]).transform(truth[MUG].T_base_obj)
     surface = o3d.t.geometry.RaycastingScene()
     surface.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))

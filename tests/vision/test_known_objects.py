@@ -15,7 +15,8 @@ from services.sim.world import SimWorld
 from services.vision.known import KnownObjectError, ObjectDatabase, model_from_cloud
 from services.vision.known.__main__ import main as known_cli
 from services.vision.known.pose import ACCEPT_MIN_FITNESS, KnownObjectLocator
-from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
+from services.sim.evaluation import look_at, pose_error
+from services.sim.meshes import export_models, mesh_of_spec
 
 SCENE = ["box_long", "mug", "bottle", "banana", "cup", "remote"]
 ROUND = {"bottle", "cup"}                 # bodies of revolution: only their axis has a direction
@@ -29,21 +30,20 @@ def burst(seed: int):
         truth = world.reset(seed, SCENE)
         world.move_to(look_at(EYE_M, TARGET_M, world.T_gripper_cam), speed_mps=0.5)
         assert world.run_until_idle()
-        frames = world.capture(5)
-        return [rgbd_of(f) for f in frames], frames[0].instance_ids, truth, list(world.objects)
+        frames, ids = world.capture_with_ids(5)
+        return frames, ids[0], truth, list(world.objects)
 
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
-    """Two cluttered scenes and a database holding their objects, added through the CLI from OBJ files."""
+    """Two cluttered scenes and a database holding their objects, exported from the simulator as
+    ``python -m services.sim export-models`` does and added through the CLI."""
     out = {}
     for seed in (0, 1):
         frames, ids, truth, specs = burst(seed)
         root = tmp_path_factory.mktemp(f"db{seed}")
-        for spec in specs:
-            mesh_file = root.parent / f"{spec.name}_{seed}.obj"
-            o3d.io.write_triangle_mesh(str(mesh_file), mesh_of_spec(spec))
-            assert known_cli(["add", spec.name, "--mesh", str(mesh_file), "--db", str(root)]) == 0
+        for name, mesh_file in export_models(specs, tmp_path_factory.mktemp(f"meshes{seed}")).items():
+            assert known_cli(["add", name, "--mesh", str(mesh_file), "--db", str(root)]) == 0
         out[seed] = frames, ids, truth, specs, ObjectDatabase(root)
     return out
 

@@ -22,7 +22,8 @@ from services.core.frames import RGBD
 from services.vision.known.grasps import axis_grasps
 from services.vision.known.search import MIN_MASK_COVERAGE, touching_pairs
 from services.vision.segmentation import Instance, bbox_of
-from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
+from services.sim.evaluation import look_at, pose_error
+from services.sim.meshes import mesh_of_spec
 from services.vision.wiring import VisionConfig, build
 
 KEY = keys.VISION_LOCATE.key("demo")
@@ -37,14 +38,14 @@ def scene(tmp_path_factory):
         truth = world.reset(SEED, SCENE)
         world.move_to(look_at(EYE_M, TARGET_M, world.T_gripper_cam), speed_mps=0.5)
         assert world.run_until_idle()
-        captured = world.capture(5)
+        captured, ids = world.capture_with_ids(5)
         specs = list(world.objects)
     root = tmp_path_factory.mktemp("objects")
     db = ObjectDatabase(root)
     for spec in specs[:2]:
         model = model_from_mesh(mesh_of_spec(spec))
         db.add(spec.name, model, grasps=axis_grasps(model))
-    return [rgbd_of(f).to_message() for f in captured], captured[0].instance_ids, truth, specs, root
+    return [f.to_message() for f in captured], ids[0], truth, specs, root
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ import pytest
 
 from services.vision.__main__ import main
 from services.vision.replay import write_recording
-from services.vision.segmentation.evaluation import click_points, iou
+from services.sim.evaluation import click_points, iou
 from tests.vision import segmentation_scenes as scenes
 
 REPO = Path(__file__).resolve().parents[2]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from services.vision.segmentation import Instance
-from services.vision.segmentation.evaluation import EXPECTED_CLASSES, click_points, clicked_ious, iou
+from services.sim.evaluation import EXPECTED_CLASSES, click_points, clicked_ious, iou
 from services.vision.segmentation.geometry import HEIGHT_MIN_M
 from services.vision.segmentation.shape_classes import CLASSES
 from services.vision.selection import select_at_pixel

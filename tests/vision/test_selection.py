@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from services.vision.segmentation import Instance
-from services.vision.segmentation.evaluation import click_points
+from services.sim.evaluation import click_points
 from services.vision.selection import (BASE_VOTES, UNKNOWN, USER_POINT_RADIUS_PX, VOTING_FRAMES, filter_graspable,
                                        select_and_vote, select_at_pixel, vote)
 from tests.vision import segmentation_scenes as scenes

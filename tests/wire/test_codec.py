@@ -24,7 +24,7 @@ from schemas.quality import (CameraMask, CollisionBox, QualityReply, QualityRequ
 from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
                             SegmentReply, SegmentRequest)
 from schemas.service import Health, HealthRequest
-from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
+from schemas.sim import CardMotion, GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 
 RNG = np.random.default_rng(7)
 
@@ -51,7 +51,9 @@ def truth() -> GroundTruth:
     return GroundTruth(stamp_s=2.0, objects=[ObjectTruth(instance_id=1, name="mug", class_name="cup",
                                                          T_base_obj=pose(FRAME_BASE, "object_1"),
                                                          card_corners_base=RNG.normal(size=(4, 3)),
-                                                         bounds_base=RNG.normal(size=(2, 3)))],
+                                                         bounds_base=RNG.normal(size=(2, 3)),
+                                                         motion=CardMotion(translation_m=0.001, rotation_rad=0.01,
+                                                                           tilt_m=0.0))],
                        instance_ids=RNG.integers(-1, 3, (48, 64), dtype=np.int32), T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))
 
 
@@ -84,7 +86,7 @@ EXAMPLES = {
     "hitl.ArmCommandReply": ArmCommandReply(state=arm_state()),
     "hitl.SimReset": SimReset(seed=3, objects=["mug", "cell_phone"], placement="random"),
     "hitl.SimScene": SimScene(objects=[SimObject(instance_id=1, name="mug", class_name="cup", category="cup")], at_rest=True),
-    "hitl.GroundTruthRequest": GroundTruthRequest(with_mask=True),
+    "hitl.GroundTruthRequest": GroundTruthRequest(with_mask=True, motion_since=truth().objects),
     "hitl.GroundTruth": truth(),
     "hitl.ExecuteRequest": ExecuteRequest(grasp=Grasp(pose=pose(), width_m=0.05, score=0.5), lift_m=0.1, hold_s=1.0),
     "hitl.ExecuteReply": ExecuteReply(holding=True, gripper_width_m=0.03, stages=[StageTime(stage="close", seconds=0.8)]),

@@ -1,14 +1,17 @@
-"""Scoring a segmenter against the simulated world's ground truth (tests and ``bench/vision.py``).
+"""Scoring the services against the simulated world's ground truth (tests and benchmarks).
 
-* :func:`rgbd_of` turns a simulated frame into the vision modules' :class:`RGBD`.
+* :func:`look_at`: the gripper pose that points the hand camera at a point.
 * :func:`touching_scene` builds clutter where objects touch: the world's random placement keeps
   1 cm between objects, so each object is slid towards the cluster until it touches the others.
-* :func:`click_points` picks, per visible object, the pixel a user would click: the one deepest
-  inside its ground-truth mask.
+* Where a user clicks, from the ground-truth instance ids (``SimWorld.capture_with_ids``):
+  :func:`click_points` (per visible object, the pixel deepest inside its mask),
+  :func:`click_centroid` and :func:`click_nearest`.
 * :func:`clicked_ious` runs the user-point selection (sec. 4.2) at those pixels and scores the
   selected masks by IoU.
+* :func:`pose_error`: a pose against the ground truth, up to the object's symmetries.
 
-Only evaluation uses the simulator's ground truth; nothing that plans or segments may.
+Only evaluation uses the simulator's ground truth; nothing that plans or segments may, and no
+service imports this module.
 """
 from __future__ import annotations
 
@@ -16,11 +19,16 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import cv2
+import mujoco
 import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
 
-from schemas.sensing import Intrinsics
 from services.core.frames import RGBD
+from services.sim.meshes import mesh_of_spec
+from services.sim.objects import ObjectSpec
 from services.vision.segmentation.base import Instance
+from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
 
 #: An object is clickable when at least this many of its pixels are visible (0.5 % of a 640x480
 #: image): a user does not point at a sliver peeking out from behind another object.
@@ -43,21 +51,13 @@ EXPECTED_CLASSES: dict[str, tuple[str, ...]] = {
 }
 
 
-def rgbd_of(frame) -> RGBD:
-    """A simulated frame (``services.sim.camera.Frame``) as an RGBD; the instance ids stay behind."""
-    k = frame.intrinsics
-    return RGBD(color_rgb=frame.color_rgb, depth_m=frame.depth_m, T_base_cam=frame.T_base_cam,
-                intrinsics=Intrinsics(width_px=k.width_px, height_px=k.height_px, fx_px=k.fx_px, fy_px=k.fy_px,
-                                      cx_px=k.cx_px, cy_px=k.cy_px),
-                stamp_s=frame.stamp_s, camera=frame.camera)
-
-
 def look_at(eye_base: Sequence[float], target_base: Sequence[float], T_gripper_cam: np.ndarray) -> np.ndarray:
-    """T_base_gripper that puts the camera at ``eye_base`` looking at ``target_base``, image rows horizontal."""
+    """T_base_gripper that puts the camera optical frame at ``eye_base`` looking at ``target_base``
+    (both in B, metres), its image x axis horizontal, so the image is upright."""
     eye, target = np.asarray(eye_base, float), np.asarray(target_base, float)
     z = (target - eye) / np.linalg.norm(target - eye)
     x = np.cross(z, [0.0, 0.0, 1.0])
-    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([0.0, -1.0, 0.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([0.0, -1.0, 0.0])  # straight down
     T_base_cam = np.eye(4)
     T_base_cam[:3, :3] = np.column_stack([x, np.cross(z, x), z])
     T_base_cam[:3, 3] = eye
@@ -67,8 +67,6 @@ def look_at(eye_base: Sequence[float], target_base: Sequence[float], T_gripper_c
 def touching_scene(world, seed: int, objects: Sequence[str], region_half_m: tuple[float, float] = (0.15, 0.18)):
     """Reset ``world`` (a ``SimWorld``) with ``objects``, then slide each towards the cluster's centre
     until it touches one already placed, and let the scene settle. Returns the ground truth."""
-    import mujoco
-
     world.reset(seed, list(objects), region_half_m=region_half_m)
     m, d = world.model, world.data
     bodies = [m.body(f"obj{k}").id for k in range(len(objects))]
@@ -101,8 +99,6 @@ def touching_scene(world, seed: int, objects: Sequence[str], region_half_m: tupl
 
 def contact_gaps_m(world) -> list[float]:
     """Each object's smallest gap (m) to any other object of ``world``'s scene (negative: penetration)."""
-    import mujoco
-
     m, d = world.model, world.data
     n = len(world.objects)
     geoms = [np.flatnonzero((m.geom_bodyid == m.body(f"obj{k}").id) & (m.geom_contype > 0)) for k in range(n)]
@@ -125,6 +121,21 @@ def click_points(instance_ids: np.ndarray, min_px: int = MIN_CLICKABLE_PX) -> di
     return out
 
 
+def click_centroid(frame: RGBD, instance_ids: np.ndarray, instance: int) -> tuple[int, int]:
+    """(u, v): the pixel of ``instance`` (with a depth reading) nearest to the centroid of its pixels,
+    as a user clicks an object."""
+    rows, cols = np.nonzero((instance_ids == instance) & (frame.depth_m > 0))
+    i = np.argmin((rows - rows.mean()) ** 2 + (cols - cols.mean()) ** 2)
+    return int(cols[i]), int(rows[i])
+
+
+def click_nearest(frame: RGBD, instance_ids: np.ndarray, instance: int) -> tuple[int, int]:
+    """(u, v): the pixel of ``instance`` nearest to the camera (a cup's or mug's rim, seen from above)."""
+    depth = np.where((instance_ids == instance) & (frame.depth_m > 0), frame.depth_m, np.inf)
+    row, col = np.unravel_index(np.argmin(depth), depth.shape)
+    return int(col), int(row)
+
+
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     union = np.count_nonzero(a | b)
     return np.count_nonzero(a & b) / union if union else 0.0
@@ -142,8 +153,6 @@ class ClickResult:
 def clicked_ious(instances: Sequence[Instance], instance_ids: np.ndarray, radius_px: float | None = None,
                  min_px: int = MIN_CLICKABLE_PX) -> list[ClickResult]:
     """Click every visible object; IoU of the instance the user-point filter selects (0 if none)."""
-    from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
-
     radius = USER_POINT_RADIUS_PX if radius_px is None else radius_px
     out = []
     for k, (u, v) in click_points(instance_ids, min_px).items():
@@ -152,3 +161,48 @@ def clicked_ious(instances: Sequence[Instance], instance_ids: np.ndarray, radius
         out.append(ClickResult(k, (u, v), score, chosen.class_name if chosen else "",
                                chosen.confidence if chosen else 0.0))
     return out
+
+
+SYMMETRY_TOLERANCE_M = 0.002
+"""A turn is a symmetry for evaluation when it moves no surface sample farther than this off the
+surface: about the D435's depth noise at arm's length, so what the camera cannot tell apart (a box
+whose sides differ by 1 mm turned a quarter) is no error of the pose estimate."""
+
+
+def symmetries(spec: ObjectSpec) -> list[np.ndarray]:
+    """Transforms S in O with mesh(S p) = mesh(p) within SYMMETRY_TOLERANCE_M, among the 24 turns
+    that map the axes of O onto each other about the centre of the object's bounds: the 4 half-turns
+    of a box (more when two sides are equal), 2 of the banana, the identity of a mug. (The turn about
+    a round object's axis is left to ``pose_error(round_about_z=True)``.)"""
+    mesh = mesh_of_spec(spec)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    vertices, triangles = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    samples = np.vstack([vertices, vertices[triangles].mean(1)])           # corners and face centres
+    center = (mesh.get_min_bound() + mesh.get_max_bound()) / 2
+    out = []
+    for R in Rotation.create_group("O").as_matrix():                       # the cube's 24 turns
+        S = np.eye(4)
+        S[:3, :3] = np.round(R)
+        S[:3, 3] = center - S[:3, :3] @ center
+        moved = (samples @ S[:3, :3].T + S[:3, 3]).astype(np.float32)
+        if scene.compute_distance(o3d.core.Tensor(moved)).numpy().max() < SYMMETRY_TOLERANCE_M:
+            out.append(S)
+    return out
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray, spec: ObjectSpec, round_about_z: bool = False) -> tuple[float, float]:
+    """(translation m, rotation deg) of T_est against T_true, the smallest over the object's
+    symmetries; ``round_about_z``: a body of revolution about z_O, only the axis direction counts."""
+    best = (np.inf, np.inf)
+    for S in symmetries(spec):
+        T = T_true @ S
+        dt = float(np.linalg.norm(T_est[:3, 3] - T[:3, 3]))
+        if round_about_z:
+            cos = np.clip(T_est[:3, 2] @ T[:3, 2], -1, 1)
+            dr = float(np.degrees(np.arccos(cos)))
+        else:
+            dr = float(np.degrees(Rotation.from_matrix(T[:3, :3].T @ T_est[:3, :3]).magnitude()))
+        if dt + np.radians(dr) * 0.1 < best[0] + np.radians(best[1]) * 0.1:   # nearest twin; 1 rad ~ 0.1 m, an object's size
+            best = (dt, dr)
+    return best
