@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-#: The packages that run in production (the orchestrator may ask the simulator over Zenoh; the sim is the sim).
-PRODUCTION = ("vision", "detect", "refine", "motion", "common", "core")
+#: The packages that run in production. The orchestrator too: ``hitl pick`` asks the simulator over
+#: Zenoh (``sim/ground_truth``) and ``hitl demo`` starts it as a process, neither imports it.
+PRODUCTION = ("vision", "detect", "refine", "motion", "common", "core", "orchestrator")
 FORBIDDEN = ("services.sim", "mujoco")
 #: Calls that import a module named by a string.
 DYNAMIC_IMPORTS = {"import_module", "__import__"}

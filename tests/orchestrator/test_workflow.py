@@ -233,6 +233,7 @@ def test_hitl_pick_json_reports_path_success_movement_and_stage_times(sim, sim_e
     assert doc["path"] == "a" and doc["success"] is True
     assert set(doc["stages_s"]) >= {"scan", "detect", "fuse", "refine", "execute"}
     assert 0 <= doc["translation_m"] < 0.01 and doc["rotation_deg"] >= 0 and doc["tilt_m"] >= 0
+    assert doc["moved_object"] in ("box_cube", "can")
 
 
 def test_hitl_pick_asks_before_executing_and_a_no_vetoes(sim, sim_endpoint, detect):
