@@ -4,6 +4,7 @@
 #   make schemas   export JSON Schema of every message to schemas/json/
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
 #   make up/down   both machines' supervisors on this one (loopback, two routers)
+#   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
 
 PYTHON_BIN ?= $(shell command -v python3.11 || command -v python3)
 VENV       := .venv
@@ -11,7 +12,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas bench up down clean
+.PHONY: setup test demo schemas supervisord bench up down clean
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -32,6 +33,9 @@ demo: setup
 
 schemas: setup
 	$(PY) -m schemas.export
+
+supervisord: setup
+	$(PY) -m services.orchestrator.system
 
 bench: setup
 	$(PY) -m bench

@@ -29,7 +29,7 @@ from services.common.client import call
 from services.common.config import client_of
 from services.common.router import locators, open_router
 from services.common.watch import ServiceWatch
-from services.orchestrator.demo import DEMO_PROCESSES, stop_processes
+from services.orchestrator.demo import demo_processes, stop_processes
 from services.sim.world import scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.database import DB_ENV
@@ -54,15 +54,16 @@ def main() -> None:
         model = model_from_mesh(mesh_of_spec(spec))
         db.add(f"{spec.name}_{seed}", model, grasps=axis_grasps(model))
     env = {**os.environ, DB_ENV: database.name}
+    processes = demo_processes()
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
         procs = [subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", "log_level=warning"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-                 for module, _ in DEMO_PROCESSES.values()]
+                 for module, _ in processes.values()]
         try:
             with zenoh.open(client_of(endpoint)) as session:
                 watch = ServiceWatch(session, keys.DEFAULT_ROBOT)
-                missing = watch.wait_for({s for _, names in DEMO_PROCESSES.values() for s in names}, 60)
+                missing = watch.wait_for({s for _, names in processes.values() for s in names}, 60)
                 watch.close()
                 if missing:
                     raise SystemExit(f"not alive: {missing}")

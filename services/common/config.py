@@ -9,6 +9,13 @@ Two kinds of settings:
 * The service's own typed config: ``--settings FILE`` (TOML or JSON) and ``--set key=value``
   overrides (dotted keys for nested fields; the value is read as JSON when it parses, else as a
   string). Unknown keys and bad values are refused with a message naming the field.
+  ``--check-settings`` prints the effective settings as JSON and exits (no network).
+
+Algorithm parameter groups are frozen dataclasses (or pydantic models) of the algorithm modules,
+embedded as typed fields of a service's config: ``[refinement]`` in a TOML file or
+``--set refinement.score_threshold=0.9`` reaches ``RefineConfig.refinement.score_threshold``. A
+group's own range checks (``__post_init__`` raising ``ValueError``) are reported with the group's
+path, e.g. ``refinement: score_threshold must be in (0, 1], got 1.5``.
 """
 from __future__ import annotations
 
@@ -74,7 +81,10 @@ def add_settings_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--settings", type=Path, default=None, metavar="FILE",
                        help="the service's typed config (TOML or JSON)")
     group.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                       help="override one setting, e.g. --set robot=arm2 (repeatable)")
+                       help="override one setting, e.g. --set robot=arm2 or --set refinement.score_threshold=0.9 "
+                            "(dotted keys reach nested parameter groups; repeatable)")
+    group.add_argument("--check-settings", action="store_true",
+                       help="print the effective settings as JSON and exit (0: valid, 2: a bad value)")
 
 
 def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait_for_router: bool = False) -> zenoh.Config:
@@ -128,10 +138,25 @@ def load_settings(config_type: type[C], file: Path | None = None, overrides: lis
     try:
         return config_type.model_validate(data)
     except ValidationError as exc:
-        problems = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']} (got {e.get('input')!r})"
-                             for e in exc.errors())
         source = f" in {file}" if file else ""
-        raise ConfigError(f"invalid {config_type.__name__}{source}: {problems}") from None
+        raise ConfigError(f"invalid {config_type.__name__}{source}: "
+                          + "; ".join(_problem(e) for e in exc.errors())) from None
+
+
+def _problem(error: dict[str, Any]) -> str:
+    """One validation error as ``path.to.field: what is wrong (got value)``."""
+    path = ".".join(map(str, error["loc"]))
+    if error["type"] == "value_error":
+        # A group's own check (``__post_init__`` or a model validator): its message names the field.
+        return f"{path}: {error['ctx']['error'] if 'ctx' in error else error['msg']}"
+    if error["type"] in ("unexpected_keyword_argument", "extra_forbidden"):
+        return f"{path}: unknown setting"
+    return f"{path}: {error['msg']} (got {error.get('input')!r})"
+
+
+def settings_json(config: BaseModel) -> str:
+    """The effective settings, nested groups included, as the JSON that ``--settings`` reads back."""
+    return config.model_dump_json(indent=2)
 
 
 def _read_settings_file(file: Path) -> dict[str, Any]:

@@ -7,7 +7,8 @@ from typing import Callable, TypeVar
 
 import zenoh
 
-from services.common.config import ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings, zenoh_config
+from services.common.config import (ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings,
+                                    settings_json, zenoh_config)
 from services.common.service import Service, setup_logging
 
 C = TypeVar("C", bound=ServiceConfig)
@@ -15,20 +16,25 @@ C = TypeVar("C", bound=ServiceConfig)
 
 def settings_from_args(prog: str, args: argparse.Namespace, config_type: type[C]) -> tuple[C, zenoh.Config]:
     """The typed settings and the Zenoh config from a service's flags, logging set up; a bad
-    setting ends the process with exit code 2 and a message naming it."""
+    setting ends the process with exit code 2 and a message naming it. ``--check-settings``
+    prints the settings and ends it with 0 there."""
     try:
         config = load_settings(config_type, args.settings, args.overrides)
         zconf = zenoh_config(args, wait_for_router=True)
     except ConfigError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
+    if getattr(args, "check_settings", False):
+        print(settings_json(config))
+        raise SystemExit(0)
     setup_logging(config.log_level)
     return config, zconf
 
 
 def service_main(name: str, description: str, *, config_type: type[ServiceConfig] = ServiceConfig,
                  build: Callable[[Service], None] = lambda service: None, argv: list[str] | None = None) -> int:
-    """Run one service process. ``build`` registers the service's queries and publishers."""
+    """Run one service process. ``build`` makes the service's algorithms from ``service.config``
+    and registers its queries and publishers: nothing is built before the settings are read."""
     parser = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
     add_zenoh_flags(parser)
     add_settings_flags(parser)

@@ -1,43 +1,65 @@
-"""The detect service's query: ``detect/grasps`` (chapter 5)."""
+"""The detect service's query: ``detect/grasps`` (chapter 5). The detector and its filter are
+built from the service's settings when it starts (``[detector]`` and ``[filter]``)."""
 from __future__ import annotations
 
 import numpy as np
+from pydantic import Field
 
 from schemas import keys
 from schemas.errors import BadRequest
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import MAX_OPENING_M, Grasp
 from schemas.vision import DetectReply, DetectRequest
+from services.common.config import ServiceConfig
 from services.common.service import Service
-from services.detect.antipodal import AntipodalDetector
+from services.detect.antipodal import AntipodalConfig, AntipodalDetector
 from services.detect.detector import DetectInputError
-from services.detect.filtering import filter_grasps
+from services.detect.filtering import FilterConfig, filter_grasps
 from services.core.frames import RGBD
 
-DETECTOR = AntipodalDetector()
+
+class DetectConfig(ServiceConfig):
+    detector: AntipodalConfig = Field(default_factory=AntipodalConfig)
+    """The antipodal detector (sec. 5.1; each field's source is in services/detect/antipodal.py)."""
+    filter: FilterConfig = Field(default_factory=FilterConfig)
+    """Algorithm 5.1: per-category workspace limits (``per_category``) and the quality requirement (sec. 5.2)."""
 
 
-def grasps(request: DetectRequest) -> DetectReply:
-    frame = RGBD.from_message(request.frame)
-    scene_cam = None
-    if request.scene is not None:
-        if request.scene.frame != FRAME_BASE:
-            raise BadRequest(f"the scene cloud must be in the {FRAME_BASE!r} frame", field="scene.frame")
-        T_cam_base = np.linalg.inv(frame.T_base_cam)
-        scene_cam = request.scene.points_m @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
-    try:
-        detection = DETECTOR.detect_report(frame, request.pixel_uv, scene_points_cam=scene_cam)
-    except DetectInputError as exc:
-        raise BadRequest(str(exc)) from None
-    result = filter_grasps(detection.grasps, frame.T_base_cam)
-    found = [Grasp(pose=Pose.from_matrix(g.T_frame_gripper, FRAME_BASE, FRAME_GRIPPER),
-                   width_m=min(float(g.width_m), MAX_OPENING_M), score=float(np.clip(g.score, 0, 1)), category=g.category)
-             for g in result.best]
-    reason = None
-    if not found:
-        reason = str(detection.reason) if getattr(detection, "reason", None) else "no grasp passed the filters"
-    return DetectReply(grasps=found, candidates=len(detection.grasps), reason=reason)
+class Detect:
+    """``detect/grasps`` with the detector and the filter of the settings."""
+
+    def __init__(self, detector: AntipodalDetector, filter_config: FilterConfig) -> None:
+        self.detector = detector
+        self.filter_config = filter_config
+
+    @classmethod
+    def from_config(cls, config: DetectConfig) -> "Detect":
+        return cls(AntipodalDetector.from_config(config.detector), config.filter)
+
+    def grasps(self, request: DetectRequest) -> DetectReply:
+        frame = RGBD.from_message(request.frame)
+        scene_cam = None
+        if request.scene is not None:
+            if request.scene.frame != FRAME_BASE:
+                raise BadRequest(f"the scene cloud must be in the {FRAME_BASE!r} frame", field="scene.frame")
+            T_cam_base = np.linalg.inv(frame.T_base_cam)
+            scene_cam = request.scene.points_m @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+        try:
+            detection = self.detector.detect_report(frame, request.pixel_uv, scene_points_cam=scene_cam)
+        except DetectInputError as exc:
+            raise BadRequest(str(exc)) from None
+        result = filter_grasps(detection.grasps, frame.T_base_cam, self.filter_config)
+        found = [Grasp(pose=Pose.from_matrix(g.T_frame_gripper, FRAME_BASE, FRAME_GRIPPER),
+                       width_m=min(float(g.width_m), MAX_OPENING_M), score=float(np.clip(g.score, 0, 1)),
+                       category=g.category)
+                 for g in result.best]
+        reason = None
+        if not found:
+            reason = str(detection.reason) if getattr(detection, "reason", None) else "no grasp passed the filters"
+        return DetectReply(grasps=found, candidates=len(detection.grasps), reason=reason)
 
 
-def build(service: Service) -> None:
-    service.query(keys.DETECT_GRASPS, grasps)
+def build(service: Service) -> Detect:
+    detect = Detect.from_config(service.config)
+    service.query(keys.DETECT_GRASPS, detect.grasps)
+    return detect

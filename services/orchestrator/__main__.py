@@ -2,7 +2,8 @@
 import sys
 
 from services.common.main import service_main
-from services.orchestrator.wiring import build
+from services.orchestrator.wiring import OrchestratorConfig, build
 
 if __name__ == "__main__":
-    sys.exit(service_main("orchestrator", "The orchestrator: the HitL workflow of Fig. 7.1.", build=build))
+    sys.exit(service_main("orchestrator", "The orchestrator: the HitL workflow of Fig. 7.1.",
+                          config_type=OrchestratorConfig, build=build))

@@ -9,7 +9,8 @@
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
 
-Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
+This module is the CLI only: the demo launcher (``demo.py``) and the orchestrator service
+(``wiring.py``) are separate modules that never import it. Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
 (default: a client of the router on this machine). Exit codes: 0 done, 1 the service answered an
 error, 2 bad usage or input, 3 nobody serves the key, 4 no answer in time.
 """
@@ -29,20 +30,17 @@ import zenoh
 from schemas import codec, keys
 from schemas.driver import ArmState, CaptureRequest, RGBDBurst
 from schemas.motion import ViewRequest
-from schemas.errors import CallTimeout, DecodeError, HitlError, RemoteError, Unavailable
+from schemas.errors import CallTimeout, DecodeError, RemoteError, Unavailable
 from schemas.orchestrator import TaskRequest
-from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import ConfigError, add_zenoh_flags, pixel_arg, zenoh_config
 from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router
+from services.orchestrator.live import live_services
 
 EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
 
 #: Arrays up to this many elements are printed in full by ``hitl call``; larger ones are summarized.
 PRINT_ARRAY_MAX_ELEMENTS = 64
-
-#: How long ``hitl services`` waits for each health answer (s).
-HEALTH_TIMEOUT_S = 2.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -154,23 +152,6 @@ def run_router(args: argparse.Namespace) -> int:
         print(f"router {session.zid()} listening on {', '.join(locators(session))}", flush=True)
         stop.wait()
     return EXIT_OK
-
-
-def live_services(session: zenoh.Session, robot: str) -> list[dict[str, Any]]:
-    """One row per live service: its liveliness token, then what its health query says."""
-    names = sorted({keys.service_of_alive_key(str(r.ok.key_expr))
-                    for r in session.liveliness().get(keys.alive_pattern(robot), timeout=HEALTH_TIMEOUT_S)
-                    if r.ok is not None})
-    rows = []
-    for name in names:
-        row: dict[str, Any] = {"service": name}
-        try:
-            health = call(session, keys.health(name).key(robot), HealthRequest(), Health, HEALTH_TIMEOUT_S)
-            row |= health.model_dump(include={"machine", "version", "pid", "uptime_s", "status"})
-        except HitlError as exc:
-            row |= {"status": f"alive, health failed: {exc}"}
-        rows.append(row)
-    return rows
 
 
 def list_services(args: argparse.Namespace) -> int:

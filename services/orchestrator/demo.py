@@ -7,6 +7,9 @@ result: the path taken, success, how much the object moved while the gripper clo
 of each stage. The user's click is simulated: the centre of the chosen object in view pose 0's
 image, taken from the simulator's ground truth (the only use of ground truth; no service sees it).
 ``--keep`` leaves everything running afterwards, for ``hitl pick`` and ``hitl teleop``, until Ctrl-C.
+
+The processes are those of ``deploy/system.toml``, each with the settings file it reads there, all
+on this machine.
 """
 from __future__ import annotations
 
@@ -27,16 +30,10 @@ from schemas.orchestrator import TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.common.router import locators, open_router
-
-#: The processes the demo starts: ``python -m`` arguments, and the services each one holds.
-DEMO_PROCESSES: dict[str, tuple[list[str], tuple[str, ...]]] = {
-    "sim": (["services.sim", "serve"], ("camera", "arm", "sim")),  # the simulated world: camera and arm drivers
-    "vision": (["services.vision"], ("vision",)),
-    "detect": (["services.detect"], ("detect",)),
-    "refine": (["services.refine"], ("refine",)),
-    "motion": (["services.motion"], ("motion",)),
-    "orchestrator": (["services.orchestrator"], ("orchestrator",)),
-}
+from services.common.watch import ServiceWatch
+from services.orchestrator.live import live_services
+from services.orchestrator.pick import run_pick
+from services.orchestrator.system import System, load_system
 
 #: What the random scene is drawn from: objects the autonomous paths handle (boxes, cups, bottles,
 #: a phone lying flat for path b1).
@@ -48,22 +45,11 @@ STARTUP_TIMEOUT_S = 30.0
 LOG_DIR = Path(__file__).resolve().parents[2] / "run" / "demo"
 
 
-def wait_alive(session: zenoh.Session, robot: str, names: set[str], timeout_s: float) -> set[str]:
-    """Block until every service in ``names`` holds its token; returns the ones still missing."""
-    alive: set[str] = set()
-    changed = threading.Event()
-
-    def on_token(sample: zenoh.Sample) -> None:
-        name = keys.service_of_alive_key(str(sample.key_expr))
-        (alive.add if sample.kind == zenoh.SampleKind.PUT else alive.discard)(name)
-        changed.set()
-
-    with session.liveliness().declare_subscriber(keys.alive_pattern(robot), on_token, history=True):
-        deadline = time.monotonic() + timeout_s
-        while not names <= alive and time.monotonic() < deadline:
-            changed.wait(0.1)
-            changed.clear()
-    return names - alive
+def demo_processes(system: System | None = None) -> dict[str, tuple[list[str], tuple[str, ...]]]:
+    """Every process of the system: its ``python -m`` arguments (settings file included) and the
+    services it holds."""
+    system = system or load_system()
+    return {name: (entry.module_args(), entry.holds) for name, entry in system.services.items()}
 
 
 def pick_in_random_scene(session: zenoh.Session, robot: str, seed: int) -> bool:
@@ -79,13 +65,12 @@ def pick_in_random_scene(session: zenoh.Session, robot: str, seed: int) -> bool:
     pixel = (float(np.median(cols)), float(np.median(rows)))
     print(f"scene (seed {seed}): {', '.join(objects)}; the user clicks the {target.name} at "
           f"({pixel[0]:.0f}, {pixel[1]:.0f}) in view 0", flush=True)
-    from services.orchestrator.pick import run_pick
     return run_pick(session, robot, TaskRequest(pixel_uv=pixel, auto_confirm=True), as_json=False) == 0
 
 
 def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | None = None) -> int:
-    from services.orchestrator.cli import EXIT_OK, live_services
-
+    """0 when the pick held the object, 1 otherwise (a service that did not come up included)."""
+    processes = demo_processes()
     LOG_DIR.mkdir(parents=True, exist_ok=True)
     seed = int(np.random.default_rng().integers(0, 10_000)) if seed is None else seed
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
@@ -94,12 +79,14 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | No
         # Every process is started before any is waited for, so their start-ups overlap.
         procs: dict[str, subprocess.Popen] = {}
         try:
-            for name, (module, _) in DEMO_PROCESSES.items():
+            for name, (module, _) in processes.items():
                 log = open(LOG_DIR / f"{name}.log", "w")
                 procs[name] = subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", f"robot={robot}"],
                                                stdout=log, stderr=subprocess.STDOUT)
-            expected = {service for _, services in DEMO_PROCESSES.values() for service in services}
-            missing = wait_alive(router, robot, expected, STARTUP_TIMEOUT_S)
+            expected = {service for _, services in processes.values() for service in services}
+            watch = ServiceWatch(router, robot)
+            missing = watch.wait_for(expected, STARTUP_TIMEOUT_S)
+            watch.close()
             for row in live_services(router, robot):
                 print(f"  {row['service']:<13} alive on {row.get('machine', '?')}, version {row.get('version', '?')}, "
                       f"pid {row.get('pid', '?')}, up {row.get('uptime_s', 0):.1f} s, {row['status']}")
@@ -114,7 +101,7 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | No
                     signal.signal(sig, lambda *_: stop.set())
                 print("running; Ctrl-C stops", flush=True)
                 stop.wait()
-            return EXIT_OK if ok else 1
+            return 0 if ok else 1
         finally:
             stop_processes(procs.values())
 

@@ -2,17 +2,26 @@
 are served on their own workers, so they reach a task while it runs."""
 from __future__ import annotations
 
+from pydantic import Field
+
 from schemas import keys
 from schemas.errors import Busy
 from schemas.orchestrator import CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest
+from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.orchestrator.remote import Remote
-from services.orchestrator.workflow import Workflow
+from services.orchestrator.workflow import Timeouts, Workflow
+
+
+class OrchestratorConfig(ServiceConfig):
+    timeouts: Timeouts = Field(default_factory=Timeouts)
+    """Longest each stage of a task may take (s), e.g. ``--set timeouts.execute_s=120``."""
 
 
 class Orchestrator:
-    def __init__(self, service: Service) -> None:
+    def __init__(self, service: Service, config: OrchestratorConfig) -> None:
         self.service = service
+        self.config = config
         self.workflow: Workflow | None = None
         self._events = service.publisher(keys.ORCHESTRATOR_EVENTS)
         service.query(keys.ORCHESTRATOR_TASK, self.task)
@@ -22,7 +31,7 @@ class Orchestrator:
         service.before_close(self._disconnect)
 
     def _connect(self, service: Service) -> None:
-        self.workflow = Workflow(Remote(service.session, service.config.robot), self._events.put)
+        self.workflow = Workflow(Remote(service.session, self.config.robot), self._events.put, self.config.timeouts)
 
     def _disconnect(self, service: Service) -> None:
         if self.workflow is not None:
@@ -43,4 +52,4 @@ class Orchestrator:
 
 
 def build(service: Service) -> Orchestrator:
-    return Orchestrator(service)
+    return Orchestrator(service, service.config)

@@ -70,6 +70,11 @@ class Timeouts:
     execute_s: float = 90.0
     assist_s: float = 10.0
 
+    def __post_init__(self) -> None:
+        for name, value in vars(self).items():
+            if not 0 < value <= 3600:
+                raise ValueError(f"{name} must be in (0, 3600] s, got {value}")
+
 
 @dataclass
 class Task:
@@ -101,7 +106,8 @@ class FirstLook:
     segmented: SegmentReply | None = None
 
 
-#: The services a task needs; the death of any of them ends the running task at once.
+#: The services a task needs; the death of any of them ends the running task at once. The
+#: orchestrator's ``needs`` in deploy/system.toml (tests/deploy/test_system.py checks they agree).
 REQUIRED_SERVICES = frozenset({"vision", "detect", "refine", "motion", "camera", "arm"})
 
 
