@@ -2,8 +2,8 @@
 import sys
 
 from services.common.main import service_main
-from services.refine.wiring import build
+from services.refine.wiring import RefineConfig, build
 
 if __name__ == "__main__":
     sys.exit(service_main("refine", "The refine service: grasp quality (ch. 3) and grasp refinement (ch. 6).",
-                          build=build))
+                          config_type=RefineConfig, build=build))

@@ -1,9 +1,13 @@
-"""The refine service's queries: the thin layer between Zenoh and the algorithm modules."""
+"""The refine service's queries: the thin layer between Zenoh and the algorithm modules. The
+refinement's thresholds and the quality measure's values come from the settings (``[refinement]``,
+``[refinement.quality]``)."""
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
+from pydantic import Field
 
 from schemas import keys
 from schemas.errors import BadRequest
@@ -12,20 +16,27 @@ from schemas.grasp import Grasp
 from schemas.quality import (MAX_POSES_PER_REQUEST, CollisionBox, QualityReply, QualityRequest, QualitySummary,
                              RefineReply, RefineRequest, StagePose)
 from services.core.gripper import GRIPPER
+from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.refine import refinement
 from services.refine.quality import QualityInputError, evaluate_batch
+from services.refine.refinement import DEFAULT_PARAMS, RefinementParams
 from services.refine.refinement.finetune import QualityReport
 
 
-def quality(request: QualityRequest) -> QualityReply:
+class RefineConfig(ServiceConfig):
+    refinement: RefinementParams = Field(default_factory=RefinementParams)
+    """Chapter 6's tunable thresholds and, in ``quality``, chapter 3's (services/refine/*/params.py)."""
+
+
+def quality(request: QualityRequest, params: RefinementParams = DEFAULT_PARAMS) -> QualityReply:
     """``refine/quality``: score every pose of the request on its silhouette."""
     if len(request.poses_px) > MAX_POSES_PER_REQUEST:
         raise BadRequest(f"at most {MAX_POSES_PER_REQUEST} poses per request, got {len(request.poses_px)}",
                          field="poses_px", value=len(request.poses_px))
     try:
         result = evaluate_batch(request.silhouette, request.poses_px, request.open_width_px,
-                                request.finger_width_px, request.n_lines)
+                                request.finger_width_px, request.n_lines, params.quality)
     except QualityInputError as exc:
         # The library names its argument `poses`; on the wire the field is `poses_px`.
         field = exc.field.replace("poses", "poses_px", 1) if exc.field.startswith("poses") else exc.field
@@ -55,7 +66,7 @@ def _grasp(T_base_gripper: np.ndarray, score: float, category: str | None) -> Gr
                  score=min(1.0, max(0.0, score)), category=category)
 
 
-def grasp(request: RefineRequest) -> RefineReply:
+def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS) -> RefineReply:
     """``refine/grasp``: the chapter-6 refinement of the request's grasp (or the default top-down one)."""
     for name, cloud in (("object", request.object), ("scene", request.scene)):
         if cloud is not None and cloud.frame != FRAME_BASE:
@@ -71,7 +82,7 @@ def grasp(request: RefineRequest) -> RefineReply:
     try:
         T_initial = (request.grasp.pose.matrix() if request.grasp is not None
                      else refinement.default_top_down_grasp(obj, silhouette=mask))
-        result = refinement.refine_grasp(T_initial, obj, scene, mask)
+        result = refinement.refine_grasp(T_initial, obj, scene, mask, params=params)
     except refinement.RefinementInputError as exc:
         raise BadRequest(str(exc), field=exc.field) from None
     category = request.grasp.category if request.grasp is not None else "top-down (default)"
@@ -90,5 +101,6 @@ def grasp(request: RefineRequest) -> RefineReply:
 
 
 def build(service: Service) -> None:
-    service.query(keys.QUALITY, quality)
-    service.query(keys.REFINE_GRASP, grasp)
+    params = service.config.refinement
+    service.query(keys.QUALITY, functools.partial(quality, params=params))
+    service.query(keys.REFINE_GRASP, functools.partial(grasp, params=params))

@@ -17,7 +17,7 @@ from schemas.motion import MotionStopReply, MotionStopRequest, ViewRequest
 from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
-from services.common.config import ServiceConfig, client_of
+from services.common.config import client_of
 from services.common.service import Service
 from services.motion.wiring import MotionConfig
 from services.sim.world import scene_specs
@@ -56,8 +56,9 @@ def services(sim_endpoint, sim, object_db):
     """Every service but detect in this process (detect runs as its own process, to be killed)."""
     running = []
     for name, wiring in IN_PROCESS.items():
-        config = {"motion": MotionConfig(),
-                  "vision": vision_wiring.VisionConfig(object_db=object_db)}.get(name, ServiceConfig())
+        config = {"motion": MotionConfig(), "refine": refine_wiring.RefineConfig(),
+                  "orchestrator": orchestrator_wiring.OrchestratorConfig(),
+                  "vision": vision_wiring.VisionConfig(object_db=object_db)}[name]
         service = Service(name, config, client_of(sim_endpoint))
         wiring.build(service)
         running.append(service.start())

@@ -3,14 +3,14 @@ from __future__ import annotations
 
 import pytest
 
-from services.common.config import ServiceConfig, client_of
+from services.common.config import client_of
 from services.common.service import Service
-from services.refine.wiring import build
+from services.refine.wiring import RefineConfig, build
 
 
 @pytest.fixture
 def refine(router):
-    service = Service("refine", ServiceConfig(), client_of(router))
+    service = Service("refine", RefineConfig(), client_of(router))
     build(service)
     with service:
         yield service

@@ -8,9 +8,11 @@ import pytest
 from tests.refine import quality_shapes as shapes
 
 from services.refine.quality import FEATURE_NAMES, LEFT, RIGHT, evaluate_batch
-from services.refine.quality.params import SECONDARY_CONTACT_TOL_PX
+from services.refine.quality.params import DEFAULT_QUALITY
 from services.refine.quality.projection import line_offsets_px
 from services.refine.quality.scoring import combined_score, feature_scores
+
+SECONDARY_CONTACT_TOL_PX = DEFAULT_QUALITY.secondary_contact_tol_px
 
 R_PX, W_PX, N_LINES = 120, 20, 10
 D_T, R_R, S_A, S_F = range(4)
@@ -161,3 +163,12 @@ def test_normalization_and_weighting_of_sec_3_3():
     expected = [0.9 * 0 + 0.1 * (0.5 + 0.5 + 0.75) / 3, 0.9 * 0 + 0.1 * 1 / 3, 0.9 * 0.375 + 0.1 * 2.75 / 3]
     assert np.allclose(combined_score(scores), expected)
     assert combined_score(np.array([1.0, 1.0, 1.0, 0.0])) == pytest.approx(0.1)
+
+
+def test_the_weight_of_the_worst_feature_is_a_parameter():
+    from services.refine.quality import QualityParams
+
+    scores = np.array([1.0, 1.0, 1.0, 0.0])
+    assert combined_score(scores, QualityParams(min_score_weight=0.5)) == pytest.approx(0.5 * 0 + 0.5 * 1.0)
+    with pytest.raises(ValueError, match="min_score_weight"):
+        QualityParams(min_score_weight=1.5)

@@ -51,3 +51,28 @@ def test_bad_clouds_get_bad_request(refine, session):
     with pytest.raises(RemoteError) as err:
         call(session, KEY, RefineRequest(object=PointCloud(frame="camera_optical", points_m=obj.points_m)), RefineReply, 30)
     assert err.value.code == ErrorCode.BAD_REQUEST and "base" in err.value.message
+
+
+def test_the_quality_settings_reach_the_query(router, session):
+    """A service started with ``--set refinement.quality.min_score_weight=0.5`` scores with it."""
+    from schemas.quality import QualityReply, QualityRequest
+    from services.common.config import client_of, load_settings
+    from services.common.service import Service
+    from services.refine.wiring import RefineConfig, build
+
+    silhouette = np.zeros((240, 320), np.uint8)
+    silhouette[100:140, 140:180] = 1
+    request = QualityRequest(silhouette=silhouette, poses_px=np.array([[165.0, 120.0, 0.3]]), open_width_px=120,
+                             finger_width_px=20, n_lines=10)
+    scores = {}
+    for weight in (0.9, 0.5):
+        config = load_settings(RefineConfig, None, [f"refinement.quality.min_score_weight={weight}"])
+        service = Service("refine", config, client_of(router))
+        build(service)
+        with service:
+            reply = call(session, keys.QUALITY.key("demo"), request, QualityReply, 30)
+        features = reply.feature_scores[0]
+        expected = weight * features.min() + (1 - weight) * (features.sum() - features.min()) / 3
+        assert reply.score[0] == pytest.approx(expected)
+        scores[weight] = float(reply.score[0])
+    assert scores[0.9] != pytest.approx(scores[0.5])

@@ -6,9 +6,11 @@ import pytest
 
 from services.refine.refinement import synthetic as S
 from services.refine.refinement.depth import refine_depth
-from services.refine.refinement.params import DEPTH_CLEARANCE_M
+from services.refine.refinement.params import DEFAULT_PARAMS
 
 from tests.refine.refinement_scenes import G, box_top_down, fingertip_z, palm_z
+
+DEPTH_CLEARANCE_M = DEFAULT_PARAMS.depth_clearance_m
 
 NOISE = 4 * S.NOISE_M  # the nearest of a few thousand noisy points lies up to about 4 sigma out
 

@@ -7,8 +7,10 @@ import pytest
 
 from services.refine.refinement.finetune import evaluate, finetune, pose_in_plane
 from services.refine.refinement.geometry import planar
-from services.refine.refinement.params import MAX_SKELETON_ITERATIONS, SCORE_THRESHOLD, SILHOUETTE_PIXEL_M
+from services.refine.refinement.params import DEFAULT_PARAMS, SILHOUETTE_PIXEL_M
 from services.refine.refinement.silhouette import Silhouette, image_shape, skeleton_points
+
+MAX_SKELETON_ITERATIONS, SCORE_THRESHOLD = DEFAULT_PARAMS.max_skeleton_iterations, DEFAULT_PARAMS.score_threshold
 
 
 def _silhouette(draw) -> Silhouette:
@@ -86,3 +88,24 @@ def test_pose_in_plane_round_trips_a_planar_change():
     x, y, theta = pose_in_plane(sil, T)
     np.testing.assert_allclose(sil.to_G(np.array([x, y])), (0.01, -0.02), atol=1e-12)
     assert theta == pytest.approx(0.3)
+
+
+def test_the_iteration_limit_and_the_threshold_are_parameters():
+    from services.refine.refinement.params import RefinementParams
+
+    sil = _silhouette(lambda m: cv2.rectangle(m, (10, 60), (236, 186), 1, -1))
+    result = finetune(sil, params=RefinementParams(max_skeleton_iterations=5))
+    assert result.exceeded_iterations and result.iterations == 6
+    # The bar's centre pose scores above 0.95; with a threshold above its score it is searched further.
+    bar = _silhouette(_bar)
+    strict = finetune(bar, params=RefinementParams(score_threshold=1.0))
+    assert strict.input_score < 1.0 and strict.iterations > 0
+
+
+@pytest.mark.parametrize("field, value", [("score_threshold", 0.0), ("score_threshold", 1.5),
+                                          ("max_skeleton_iterations", 0), ("depth_clearance_m", -0.001)])
+def test_bad_refinement_parameters_name_the_field(field, value):
+    from services.refine.refinement.params import RefinementParams
+
+    with pytest.raises(ValueError, match=field):
+        RefinementParams(**{field: value})

@@ -18,7 +18,7 @@ from services.refine.refinement import (
     refine_grasp,
 )
 from services.refine.refinement import synthetic as S
-from services.refine.refinement.params import DEPTH_CLEARANCE_M, MIN_OBJECT_POINTS, SCORE_THRESHOLD
+from services.refine.refinement.params import DEFAULT_PARAMS, MIN_OBJECT_POINTS
 from tests.refine.refinement_scenes import (
     G,
     angle_deg,
@@ -29,6 +29,8 @@ from tests.refine.refinement_scenes import (
     palm_z,
     tilted_box,
 )
+
+DEPTH_CLEARANCE_M, SCORE_THRESHOLD = DEFAULT_PARAMS.depth_clearance_m, DEFAULT_PARAMS.score_threshold
 
 W = RefinementWarning
 

@@ -6,8 +6,10 @@ import numpy as np
 
 from services.core.gripper import GRIPPER
 from services.refine.refinement import refine_grasp, synthetic
-from services.refine.refinement.params import SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M, SUPPORT_TOLERANCE_M
+from services.refine.refinement.params import DEFAULT_PARAMS, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
 from services.refine.refinement.support import below_support_m, hidden_support_points, object_support
+
+SUPPORT_TOLERANCE_M = DEFAULT_PARAMS.support_tolerance_m
 
 
 def filled_in(scene: np.ndarray, obj: np.ndarray) -> np.ndarray:

@@ -9,16 +9,19 @@ Pure numpy/OpenCV: no Zenoh here. ``evaluate_batch`` is the fast, vectorized pat
 """
 from .batch import evaluate_batch
 from .inputs import QualityInputError, validate_inputs
+from .params import DEFAULT_QUALITY, QualityParams
 from .reference import evaluate_reference
 from .result import LEFT, RIGHT, QualityBatch
 from .scoring import FEATURE_NAMES
 
 __all__ = [
+    "DEFAULT_QUALITY",
     "FEATURE_NAMES",
     "LEFT",
     "RIGHT",
     "QualityBatch",
     "QualityInputError",
+    "QualityParams",
     "evaluate_batch",
     "evaluate_reference",
     "validate_inputs",

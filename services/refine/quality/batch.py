@@ -19,9 +19,10 @@ from . import normals
 from .inputs import validate_inputs
 from .params import (
     CONTACT_ANGLE_LIMIT_DEG,
+    DEFAULT_QUALITY,
     NO_AFTER_ROTATION_CONTACT_DEG,
-    SECONDARY_CONTACT_TOL_PX,
     SLIPPAGE_INDICATOR_ZERO_TOL_DEG,
+    QualityParams,
 )
 from .projection import (
     closing_offsets_px,
@@ -42,13 +43,15 @@ cost, small enough for the temporaries to stay in cache; profiled (about 1000 po
 n = 10), and bounds the memory whatever r and n are."""
 
 
-def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines) -> QualityBatch:
+def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
+                   params: QualityParams = DEFAULT_QUALITY) -> QualityBatch:
     """Score N grasp poses on one silhouette (dissertation chapter 3).
 
     silhouette: (H, W) bool or uint8 array, nonzero = object (a binary mask: 0/1 or 0/255).
     poses: (N, 3) array of (x_px = column, y_px = row, theta_rad), theta the angle of the closing
         direction from the image +x axis towards +y; every centre inside the image.
     open_width_px: r, the open gripper's width in the image; finger_width_px: w; n_lines: n in [1, w].
+    params: the tunable values of the measure (thresholds of sec. 3.2.1 and 3.3).
 
     Returns a :class:`QualityBatch`. Raises :class:`QualityInputError` (a ValueError) on bad input.
     """
@@ -64,7 +67,7 @@ def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines) -
     chunk = max(1, CHUNK_POINTS // (inputs.n_lines * plan.coarse.size))
     for start in range(0, len(inputs.poses), chunk):
         rows = slice(start, start + chunk)
-        _evaluate_chunk(canvas, plan, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows)
+        _evaluate_chunk(canvas, plan, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows, params)
     return out
 
 
@@ -147,7 +150,8 @@ def _last_true(mask: np.ndarray, axis: int) -> np.ndarray:
     return (mask * rank).max(axis=axis, initial=0) - 1
 
 
-def _evaluate_chunk(canvas: _Canvas, plan: _SearchPlan, poses, cos_t, sin_t, out: QualityBatch, rows: slice) -> None:
+def _evaluate_chunk(canvas: _Canvas, plan: _SearchPlan, poses, cos_t, sin_t, out: QualityBatch, rows: slice,
+                    params: QualityParams) -> None:
     dw = out.line_offset_px
     ox, oy = line_origins(poses[:, 0], poses[:, 1], cos_t, sin_t, dw[:, None])  # (n, M)
 
@@ -182,10 +186,10 @@ def _evaluate_chunk(canvas: _Canvas, plan: _SearchPlan, poses, cos_t, sin_t, out
 
     v = np.flatnonzero(valid)
     if v.size:
-        _features(canvas, out, at[v], distance[..., v], has_point[..., v], pixel[..., v], cos_t[v], sin_t[v])
+        _features(canvas, out, at[v], distance[..., v], has_point[..., v], pixel[..., v], cos_t[v], sin_t[v], params)
 
 
-def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t) -> None:
+def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
     """High-level features (sec. 3.2.2) and the score (sec. 3.3) of V poses with grasp points on
     both sides. Per-line arrays are (side, line, V); ``pixel`` is the grasp points' canvas index."""
     dw = out.line_offset_px[:, None]  # (n, 1)
@@ -203,7 +207,7 @@ def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t) -> No
     out.translation_px[rows] = (d_left + d_right) / 2
 
     # Primary and secondary contacts (sec. 3.2.1).
-    near_primary = np.stack([d_l - d_left, d_right - d_r]) <= SECONDARY_CONTACT_TOL_PX
+    near_primary = np.stack([d_l - d_left, d_right - d_r]) <= params.secondary_contact_tol_px
     contact = has_point & near_primary
     out.contact[rows] = contact.transpose(2, 0, 1)
 
@@ -252,7 +256,7 @@ def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t) -> No
 
     # Scoring, sec. 3.3 and eq. (3.21).
     features = np.stack([translation_ratio, rotation, slip_angle, force_offset], axis=1)
-    scores = feature_scores(features, out.finger_width_px)
+    scores = feature_scores(features, out.finger_width_px, params)
     out.features[rows] = features
     out.feature_scores[rows] = scores
-    out.score[rows] = combined_score(scores)
+    out.score[rows] = combined_score(scores, params)

@@ -13,9 +13,10 @@ from . import normals
 from .inputs import validate_inputs
 from .params import (
     CONTACT_ANGLE_LIMIT_DEG,
+    DEFAULT_QUALITY,
     NO_AFTER_ROTATION_CONTACT_DEG,
-    SECONDARY_CONTACT_TOL_PX,
     SLIPPAGE_INDICATOR_ZERO_TOL_DEG,
+    QualityParams,
 )
 from .projection import (
     closing_offsets_px,
@@ -33,14 +34,15 @@ CLOSING_FORCE_G = {LEFT: (1.0, 0.0), RIGHT: (-1.0, 0.0)}
 """F^e of eq. (3.16) in {G}: each finger pushes towards the other."""
 
 
-def evaluate_reference(silhouette, poses, open_width_px, finger_width_px, n_lines) -> QualityBatch:
+def evaluate_reference(silhouette, poses, open_width_px, finger_width_px, n_lines,
+                       params: QualityParams = DEFAULT_QUALITY) -> QualityBatch:
     """Same contract as :func:`services.refine.quality.evaluate_batch`, one pose at a time."""
     inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines)
     dw = line_offsets_px(inputs.finger_width_px, inputs.n_lines)
     out = QualityBatch.allocate(inputs.poses, dw, inputs.open_width_px, inputs.finger_width_px)
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
     for k, (x, y, _) in enumerate(inputs.poses):
-        _evaluate_pose(inputs.silhouette, x, y, cos_t[k], sin_t[k], inputs.open_width_px, dw, out, k)
+        _evaluate_pose(inputs.silhouette, x, y, cos_t[k], sin_t[k], inputs.open_width_px, dw, out, k, params)
     return out
 
 
@@ -71,7 +73,8 @@ def _angle_deg(u, v) -> float:
     return math.degrees(np.arctan2(abs(cross), dot))
 
 
-def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dw, out: QualityBatch, k: int) -> None:
+def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dw, out: QualityBatch, k: int,
+                   params: QualityParams) -> None:
     n_lines = len(dw)
     dr = closing_offsets_px(open_width_px)
     last = len(dr) - 1
@@ -119,8 +122,8 @@ def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dw, out: QualityBatc
 
     # Secondary contacts: grasp distance within the threshold of the primary's (sec. 3.2.1).
     contacts = {
-        LEFT: [i for i in lines[LEFT] if d[LEFT][i] - d_left <= SECONDARY_CONTACT_TOL_PX],
-        RIGHT: [i for i in lines[RIGHT] if d_right - d[RIGHT][i] <= SECONDARY_CONTACT_TOL_PX],
+        LEFT: [i for i in lines[LEFT] if d[LEFT][i] - d_left <= params.secondary_contact_tol_px],
+        RIGHT: [i for i in lines[RIGHT] if d_right - d[RIGHT][i] <= params.secondary_contact_tol_px],
     }
 
     # CRFV, eq. (3.7): contact normals by the weighted window, eq. (3.8); the contact angles beta
@@ -189,7 +192,7 @@ def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dw, out: QualityBatc
 
     # Scoring, sec. 3.3 and eq. (3.21).
     features = np.array([translation_ratio, rotation, slip_angle, force_offset])
-    scores = feature_scores(features, out.finger_width_px)
+    scores = feature_scores(features, out.finger_width_px, params)
     out.features[k] = features
     out.feature_scores[k] = scores
-    out.score[k] = combined_score(scores)
+    out.score[k] = combined_score(scores, params)

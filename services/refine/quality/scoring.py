@@ -3,36 +3,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from .params import (
-    FORCE_PLACEMENT_KNOT_SCORES,
-    FORCE_PLACEMENT_KNOTS_W,
-    MIN_SCORE_WEIGHT,
-    ROTATION_ZERO_SCORE_DEG,
-    SLIPPAGE_ANGLE_ZERO_SCORE_DEG,
-    TRANSLATION_ZERO_SCORE,
-)
+from .params import DEFAULT_QUALITY, FORCE_PLACEMENT_KNOT_SCORES, FORCE_PLACEMENT_KNOTS_W, QualityParams
 
 FEATURE_NAMES = ("D_t", "R_r_deg", "S_a_deg", "S_f_px")
 """Column order of ``features`` and ``feature_scores``."""
 
 
-def feature_scores(features: np.ndarray, finger_width_px: float) -> np.ndarray:
+def feature_scores(features: np.ndarray, finger_width_px: float, params: QualityParams = DEFAULT_QUALITY) -> np.ndarray:
     """(..., 4) scores in [0, 1] of (D_t, R_r deg, S_a deg, S_f px): each a line through (0, 1) and
     (tau, 0), clamped; S_f through (0, 1), (w/4, 0.75), (w/2, 0) (sec. 3.3). Rows must be finite."""
     knots_px = np.asarray(FORCE_PLACEMENT_KNOTS_W) * finger_width_px
     return np.stack(
         [
-            np.interp(features[..., 0], (0.0, TRANSLATION_ZERO_SCORE), (1.0, 0.0)),
-            np.interp(features[..., 1], (0.0, ROTATION_ZERO_SCORE_DEG), (1.0, 0.0)),
-            np.interp(features[..., 2], (0.0, SLIPPAGE_ANGLE_ZERO_SCORE_DEG), (1.0, 0.0)),
+            np.interp(features[..., 0], (0.0, params.translation_zero_score), (1.0, 0.0)),
+            np.interp(features[..., 1], (0.0, params.rotation_zero_score_deg), (1.0, 0.0)),
+            np.interp(features[..., 2], (0.0, params.slippage_angle_zero_score_deg), (1.0, 0.0)),
             np.interp(features[..., 3], knots_px, FORCE_PLACEMENT_KNOT_SCORES),
         ],
         axis=-1,
     )
 
 
-def combined_score(scores: np.ndarray) -> np.ndarray:
+def combined_score(scores: np.ndarray, params: QualityParams = DEFAULT_QUALITY) -> np.ndarray:
     """Eq. (3.21): S = k s_min + (1 - k) s_o, s_o the mean of the other three feature scores."""
     s_min = scores.min(axis=-1)
     s_others = (scores.sum(axis=-1) - s_min) / (scores.shape[-1] - 1)
-    return MIN_SCORE_WEIGHT * s_min + (1 - MIN_SCORE_WEIGHT) * s_others
+    k = params.min_score_weight
+    return k * s_min + (1 - k) * s_others

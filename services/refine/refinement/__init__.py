@@ -8,14 +8,17 @@ depth and quality finetuning, as one call.
 Pure numpy / SciPy / OpenCV / scikit-image: no Zenoh here.
 """
 from .inputs import RefinementInputError
+from .params import DEFAULT_PARAMS, RefinementParams
 from .pipeline import collision_points, default_top_down_grasp, refine_grasp
 from .result import STAGES, RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette
 
 __all__ = [
+    "DEFAULT_PARAMS",
     "STAGES",
     "CameraMask",
     "RefinementInputError",
+    "RefinementParams",
     "RefinementResult",
     "RefinementWarning",
     "Silhouette",

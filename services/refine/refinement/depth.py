@@ -11,7 +11,7 @@ table or a neighbour ("the object behind the grasped object", Fig. 6.10 b).
     dz_max2    = oz_min23 - g_fz          (6.29)  a fingertip reaches something beside the object
     dz         = min(dz_desired, min(dz_max1, dz_max2))   (6.24), (6.21)
 
-A negative dz raises the gripper. Both limits keep DEPTH_CLEARANCE_M [choice] off the points.
+A negative dz raises the gripper. Both limits keep ``RefinementParams.depth_clearance_m`` [choice] off the points.
 ROI-1 starts at the palm; if object points lie inside the gripper housing (the palm is already in
 the object), their nearest z is taken as oz_min [choice] so that a single pass clears the palm.
 """
@@ -24,7 +24,7 @@ import numpy as np
 from services.core.gripper import GRIPPER, Box, Gripper2F85
 
 from .geometry import to_frame, translation
-from .params import DEPTH_CLEARANCE_M
+from .params import DEFAULT_PARAMS, RefinementParams
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ def depth_rois(gripper: Gripper2F85, oz_min_m: float) -> tuple[Box, Box, Box]:
 
 
 def refine_depth(T_base_grasp: np.ndarray, object_points_base: np.ndarray, scene_points_base: np.ndarray,
-                 gripper: Gripper2F85 = GRIPPER) -> DepthResult:
+                 gripper: Gripper2F85 = GRIPPER, params: RefinementParams = DEFAULT_PARAMS) -> DepthResult:
     """dz of eq. (6.24) and the deepened (or raised) pose."""
     g_fz, g_pz, d_gd = gripper.fingertip_z_m, gripper.palm_z_m, gripper.desired_grasp_depth_m
     T = np.array(T_base_grasp, dtype=np.float64)
@@ -89,7 +89,7 @@ def refine_depth(T_base_grasp: np.ndarray, object_points_base: np.ndarray, scene
 
     dz_min = oz_min - g_fz  # (6.22)
     dz_desired = dz_min + d_gd  # (6.23)
-    dz_max1 = oz_min + g_pz - DEPTH_CLEARANCE_M  # (6.28)
-    dz_max2 = oz_min23 - g_fz - DEPTH_CLEARANCE_M  # (6.29)
+    dz_max1 = oz_min + g_pz - params.depth_clearance_m  # (6.28)
+    dz_max2 = oz_min23 - g_fz - params.depth_clearance_m  # (6.29)
     dz = min(dz_desired, min(dz_max1, dz_max2))  # (6.24), (6.21)
     return DepthResult(T @ translation(z_m=dz), dz, oz_min, oz_min23, dz_min, dz_desired, dz_max1, dz_max2)  # (6.30)

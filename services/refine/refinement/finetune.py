@@ -3,12 +3,12 @@
 The pose projection parameters (x, y, theta_z) are tuned on the silhouette with the chapter-3
 quality measure: the skeleton points are visited by their distance to the pose, the best grasp
 near each is found, and the search stops at a score above 0.95 or, with a warning, after 100
-points.
+points (``RefinementParams.score_threshold``, ``.max_skeleton_iterations``).
 
 'Find the best grasp near point' (line 7) is not spelled out; here [choice]: two rolls are tried at
 the point, the pose's own and the one across the skeleton there; each is moved by its translation
 predictor (to the middle of its primary contacts) and turned by its rotation predictor (the object
-would turn by R_r in the predicted sense, so the gripper turns that way first), NEAR_POINT_ROUNDS
+would turn by R_r in the predicted sense, so the gripper turns that way first), ``near_point_rounds``
 times, and the best-scoring pose seen is the point's grasp (sec. 6.4.2: "the grasp pose parameters
 are adjusted based on the object translation and rotation features").
 
@@ -16,7 +16,7 @@ As the flowchart of Fig. 6.12, the input pose is scored first and returned as it
 above the threshold. Algorithm 6.2 starts from "best score := 0", so it could return a pose worse
 than its input; here [choice] the input pose goes through the same near-point search and sets the
 starting best, so the stage never lowers the score. The skeleton points are scored in a few
-vectorized batches (SKELETON_CHUNKS); the visiting order and stopping rule are those of the loop.
+vectorized batches (``RefinementParams.skeleton_chunks``); the visiting order and stopping rule are those of the loop.
 """
 from __future__ import annotations
 
@@ -29,14 +29,7 @@ from services.core.gripper import GRIPPER, Gripper2F85
 from services.refine.quality import FEATURE_NAMES, QualityBatch, evaluate_batch
 
 from .geometry import planar
-from .params import (
-    MAX_SKELETON_ITERATIONS,
-    NEAR_POINT_ROUNDS,
-    QUALITY_LINES,
-    SCORE_THRESHOLD,
-    SKELETON_CHUNKS,
-    SKELETON_DIRECTION_RADIUS_PX,
-)
+from .params import DEFAULT_PARAMS, SKELETON_DIRECTION_RADIUS_PX, RefinementParams
 from .silhouette import Silhouette, skeleton_points
 
 
@@ -75,19 +68,21 @@ def gripper_in_pixels(pixel_m: float, gripper: Gripper2F85 = GRIPPER) -> tuple[f
     return gripper.stroke_m / pixel_m, gripper.finger_width_m / pixel_m
 
 
-def evaluate(silhouette: Silhouette, poses_px: np.ndarray, gripper: Gripper2F85 = GRIPPER) -> QualityBatch:
+def evaluate(silhouette: Silhouette, poses_px: np.ndarray, gripper: Gripper2F85 = GRIPPER,
+             params: RefinementParams = DEFAULT_PARAMS) -> QualityBatch:
     """The quality measure of chapter 3 for (N, 3) poses, centres clipped into the image."""
     h, w = silhouette.mask.shape
     poses = np.array(poses_px, dtype=np.float64).reshape(-1, 3)
     poses[:, 0] = np.clip(poses[:, 0], 0, w - 1)
     poses[:, 1] = np.clip(poses[:, 1], 0, h - 1)
     r_px, w_px = gripper_in_pixels(silhouette.pixel_m, gripper)
-    return evaluate_batch(silhouette.mask, poses, r_px, w_px, QUALITY_LINES)
+    return evaluate_batch(silhouette.mask, poses, r_px, w_px, params.quality_lines, params.quality)
 
 
-def reports(silhouette: Silhouette, poses_px, gripper: Gripper2F85 = GRIPPER) -> list[QualityReport]:
+def reports(silhouette: Silhouette, poses_px, gripper: Gripper2F85 = GRIPPER,
+            params: RefinementParams = DEFAULT_PARAMS) -> list[QualityReport]:
     """QualityReport of each (x_px, y_px, theta) pose, from one batch evaluation."""
-    q = evaluate(silhouette, poses_px, gripper)
+    q = evaluate(silhouette, poses_px, gripper, params)
     return [
         QualityReport(
             score=float(q.score[k]),
@@ -116,19 +111,19 @@ def pose_in_plane(silhouette: Silhouette, T_base_grasp: np.ndarray) -> np.ndarra
     return np.array([xy[0], xy[1], np.arctan2(x_axis[1], x_axis[0])])
 
 
-def _best_near(silhouette: Silhouette, seeds_px: np.ndarray,
-               gripper: Gripper2F85) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _best_near(silhouette: Silhouette, seeds_px: np.ndarray, gripper: Gripper2F85,
+               params: RefinementParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per seed pose, the best pose met while moving it by its translation and rotation
     predictors, its score, and the seed's own score."""
     poses = np.array(seeds_px, dtype=np.float64)
     best, best_score = poses.copy(), np.full(len(poses), -1.0)
-    for round_ in range(NEAR_POINT_ROUNDS + 1):
-        q = evaluate(silhouette, poses, gripper)
+    for round_ in range(params.near_point_rounds + 1):
+        q = evaluate(silhouette, poses, gripper, params)
         if round_ == 0:
             seed_score = q.score.copy()
         better = q.score > best_score
         best[better], best_score[better] = q.poses[better], q.score[better]
-        if round_ == NEAR_POINT_ROUNDS:
+        if round_ == params.near_point_rounds:
             break
         scored = ~q.collision & ~q.missing
         theta = q.poses[:, 2]
@@ -157,12 +152,14 @@ def _wrap_half_turn(theta_rad: float) -> float:
     return float(theta_rad - np.pi * np.ceil((theta_rad - np.pi / 2) / np.pi))
 
 
-def finetune(silhouette: Silhouette, gripper: Gripper2F85 = GRIPPER) -> FinetuneResult:
+def finetune(silhouette: Silhouette, gripper: Gripper2F85 = GRIPPER,
+             params: RefinementParams = DEFAULT_PARAMS) -> FinetuneResult:
     """Algorithm 6.2 on the silhouette of the pose ``silhouette.T_base_plane``."""
+    threshold, chunks = params.score_threshold, params.skeleton_chunks
     centre = silhouette.centre_px
     start = np.array([[centre[0], centre[1], 0.0]])  # the input pose
-    input_score = float(evaluate(silhouette, start, gripper).score[0])
-    if input_score > SCORE_THRESHOLD:  # Fig. 6.12: only a pose below the threshold is adjusted
+    input_score = float(evaluate(silhouette, start, gripper, params).score[0])
+    if input_score > threshold:  # Fig. 6.12: only a pose below the threshold is adjusted
         return FinetuneResult(silhouette.T_base_plane.copy(), (float(centre[0]), float(centre[1]), 0.0),
                               input_score, input_score, 0, 0, True, False)
 
@@ -179,28 +176,28 @@ def finetune(silhouette: Silhouette, gripper: Gripper2F85 = GRIPPER) -> Finetune
         return poses.reshape(-1, 2, 3)[at, pick], scores.reshape(-1, 2)[at, pick]
 
     # The input pose's own near-point search and the first batch of skeleton points together.
-    first = skeleton[:SKELETON_CHUNKS[0]]
-    poses, scores, _ = _best_near(silhouette, np.vstack([start, skeleton_seeds(first)]), gripper)
+    first = skeleton[:chunks[0]]
+    poses, scores, _ = _best_near(silhouette, np.vstack([start, skeleton_seeds(first)]), gripper, params)
     best_pose, best_score = poses[0], float(scores[0])
     batches = [per_point(poses[1:], scores[1:])]
 
-    iteration, reached, exceeded = 0, best_score > SCORE_THRESHOLD, False
-    for b, end in enumerate(SKELETON_CHUNKS):
+    iteration, reached, exceeded = 0, best_score > threshold, False
+    for b, end in enumerate(chunks):
         if reached or exceeded:
             break
         if b > 0:
-            points = skeleton[SKELETON_CHUNKS[b - 1]:end]
+            points = skeleton[chunks[b - 1]:end]
             if len(points) == 0:
                 break
-            batches.append(per_point(*_best_near(silhouette, skeleton_seeds(points), gripper)[:2]))
+            batches.append(per_point(*_best_near(silhouette, skeleton_seeds(points), gripper, params)[:2]))
         for pose, score in zip(*batches[b]):  # lines 5-19
             iteration += 1
             if score > best_score:
                 best_pose, best_score = pose, float(score)
-            if score > SCORE_THRESHOLD:
+            if score > threshold:
                 reached = True
                 break
-            if iteration > MAX_SKELETON_ITERATIONS:
+            if iteration > params.max_skeleton_iterations:
                 exceeded = True
                 break
 

@@ -4,10 +4,17 @@ The gripper's own geometry (w_gr, h_gr, z_gr1, z_gr2, d_c, d_gd, w_pyroi, z_pyro
 g_pz, g_fz and the collision boxes) lives in :mod:`services.core.gripper` and is read from
 there; this module holds the refinement's thresholds. Each value names its equation or section.
 Where chapter 6 gives no number the value is marked [choice] and the comment says why.
+
+The thresholds an operator may tune on a deployed system are the fields of
+:class:`RefinementParams` at the end (the refine service's ``[refinement]`` settings); the rest
+are module constants, fixed by the dissertation or tied to the cloud's resolution.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
+
+from services.refine.quality import DEFAULT_QUALITY, QualityParams
 
 # --- 6.1 grasp direction refinement ---------------------------------------------------------------
 DIRECTION_ITERATIONS = 4
@@ -122,11 +129,6 @@ OBJECT_EXCLUSION_RADIUS_M = 0.004
 """[choice] Scene points this close to an object point are the object itself, not an obstacle
 (the scene cloud usually contains the object); about the cloud's noise."""
 
-# --- 6.3 grasp depth refinement -------------------------------------------------------------------
-DEPTH_CLEARANCE_M = 0.002
-"""[choice] Taken off dz_max1 and dz_max2 (eqs. 6.28, 6.29): a pose exactly touching a noisy point
-(sigma about 1 mm) is a collision half of the time."""
-
 # --- 6.4.1 object silhouette extraction ------------------------------------------------------------
 SILHOUETTE_DEPTH_M = 0.5
 """The object points are projected as if at this depth (sec. 6.4.1)."""
@@ -162,31 +164,10 @@ FILL_MIN_NEIGHBOURS = 5
 outlier."""
 
 # --- 6.4.2 grasp quality measure-based refinement --------------------------------------------------
-SCORE_THRESHOLD = 0.95
-"""Algorithm 6.2 stops at a pose scoring above this (sec. 6.4.2)."""
-
-MAX_SKELETON_ITERATIONS = 100
-"""Algorithm 6.2 warns and stops once the iteration count exceeds this (line 15)."""
-
-QUALITY_LINES = 10
-"""[choice] n, the grasp lines of the quality measure (eq. 3.3); chapter 6 gives none. 10 lines
-over the 27 px finger sample it every 3 px (2.4 mm), finer than the cloud."""
-
-NEAR_POINT_ROUNDS = 2
-"""[choice] 'Find the best grasp near point' (Algorithm 6.2 line 7): how many times a pose is moved
-by its translation predictor and turned by its rotation predictor (sec. 6.4.2: "adjusted based on
-the object translation and rotation features") and scored again; the best pose seen is kept.
-Two rounds: a second barely changes a pose once the first has centred and turned it."""
-
 SKELETON_DIRECTION_RADIUS_PX = 12
 """[choice] The skeleton's local direction at a point is that of the skeleton points within this
 radius (about half the finger width, 10 mm): a pose across the skeleton is one of the two rolls
 tried at each point."""
-
-SKELETON_CHUNKS = (8, 24, MAX_SKELETON_ITERATIONS + 1)
-"""[choice] Algorithm 6.2 visits the sorted skeleton points in order and usually stops early; the
-points are scored in batches of these cumulative sizes (vectorized), and later batches are only
-scored if no earlier point reached the threshold. The result equals a one-by-one loop."""
 
 # --- input checks ---------------------------------------------------------------------------------
 MIN_OBJECT_POINTS = 10
@@ -195,11 +176,6 @@ MIN_OBJECT_POINTS = 10
 MAX_COORDINATE_M = 5.0
 """[choice] A point or pose farther than this from the base is refused: a wheelchair arm reaches
 about 1 m and a D435 sees about 3 m, so it is a unit or frame mistake (millimetres, camera frame)."""
-
-MAX_GRASP_TO_OBJECT_M = 0.15
-"""[choice] When no object point lies within this distance of the contact centre (d_c along the
-approach), no ROI of chapter 6 reaches the object (the farthest, depth ROI-1, ends 0.144 m ahead of
-the origin): the pose is returned unchanged with a warning."""
 
 ROTATION_TOLERANCE = 1e-5
 """[choice] T_base_grasp's rotation must be orthonormal (R^T R = I, det +1) to this tolerance:
@@ -218,6 +194,62 @@ angled approach reaches farther along the table."""
 SUPPORT_FILL_SPACING_M = 0.003
 """[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""
 
-SUPPORT_TOLERANCE_M = 0.001
-"""[choice] How far a gripper box may dip below the fitted support before the pose counts as in
-collision: the simulated driver's own limit (services/sim/world.py, table_clearance_m)."""
+
+# --- the thresholds an operator may tune (settings of the refine service) ---------------------------
+SKELETON_FIRST_CHUNKS = (8, 24)
+"""[choice] Algorithm 6.2 visits the sorted skeleton points in order and usually stops early; the
+points are scored in batches of these cumulative sizes (vectorized), then the rest up to the
+iteration limit, and later batches are only scored if no earlier point reached the threshold. The
+result equals a one-by-one loop."""
+
+
+@dataclass(frozen=True)
+class RefinementParams:
+    """The refinement's tunable thresholds; ``[refinement]`` in the refine service's settings."""
+
+    score_threshold: float = 0.95
+    """Algorithm 6.2 stops at a pose scoring above this (sec. 6.4.2)."""
+    max_skeleton_iterations: int = 100
+    """Algorithm 6.2 warns and stops once the iteration count exceeds this (line 15)."""
+    quality_lines: int = 10
+    """[choice] n, the grasp lines of the quality measure (eq. 3.3); chapter 6 gives none. 10 lines
+    over the 27 px finger sample it every 3 px (2.4 mm), finer than the cloud."""
+    near_point_rounds: int = 2
+    """[choice] 'Find the best grasp near point' (Algorithm 6.2 line 7): how many times a pose is
+    moved by its translation predictor and turned by its rotation predictor (sec. 6.4.2: "adjusted
+    based on the object translation and rotation features") and scored again; the best pose seen is
+    kept. Two rounds: a second barely changes a pose once the first has centred and turned it."""
+    depth_clearance_m: float = 0.002
+    """[choice] Taken off dz_max1 and dz_max2 (eqs. 6.28, 6.29): a pose exactly touching a noisy
+    point (sigma about 1 mm) is a collision half of the time."""
+    max_grasp_to_object_m: float = 0.15
+    """[choice] When no object point lies within this distance of the contact centre (d_c along the
+    approach), no ROI of chapter 6 reaches the object (the farthest, depth ROI-1, ends 0.144 m ahead
+    of the origin): the pose is returned unchanged with a warning."""
+    support_tolerance_m: float = 0.001
+    """[choice] How far a gripper box may dip below the fitted support before the pose counts as in
+    collision: the simulated driver's own limit (services/sim/world.py, table_clearance_m)."""
+    quality: QualityParams = field(default=DEFAULT_QUALITY)
+    """The chapter-3 measure's tunable values (``[refinement.quality]``): Algorithm 6.2 scores with
+    them, and so does the refine service's ``refine/quality`` query, so both measure alike."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.score_threshold <= 1.0:
+            raise ValueError(f"score_threshold must be in (0, 1], got {self.score_threshold}")
+        for name in ("max_skeleton_iterations", "quality_lines"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.near_point_rounds <= 10:
+            raise ValueError(f"near_point_rounds must be in [0, 10], got {self.near_point_rounds}")
+        for name, top in (("depth_clearance_m", 0.02), ("max_grasp_to_object_m", 1.0), ("support_tolerance_m", 0.02)):
+            if not 0.0 <= getattr(self, name) <= top:
+                raise ValueError(f"{name} must be in [0, {top}] m, got {getattr(self, name)}")
+
+    @property
+    def skeleton_chunks(self) -> tuple[int, ...]:
+        """Cumulative batch sizes of Algorithm 6.2's skeleton points (SKELETON_FIRST_CHUNKS)."""
+        end = self.max_skeleton_iterations + 1
+        return tuple(c for c in SKELETON_FIRST_CHUNKS if c < end) + (end,)
+
+
+DEFAULT_PARAMS = RefinementParams()

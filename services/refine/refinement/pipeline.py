@@ -30,7 +30,7 @@ from .direction import refine_direction
 from .finetune import FinetuneResult, QualityReport, finetune, pose_in_plane, reports
 from .geometry import to_frame
 from .inputs import check_camera_mask, check_points, validate
-from .params import MAX_GRASP_TO_OBJECT_M, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, SUPPORT_TOLERANCE_M
+from .params import DEFAULT_PARAMS, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, RefinementParams
 from .result import RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
 from .support import below_support_m, hidden_support_points, object_support
@@ -40,7 +40,7 @@ W = RefinementWarning
 
 def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray,
                  scene_points_base: np.ndarray | None = None, silhouette: CameraMask | None = None, *,
-                 gripper: Gripper2F85 = GRIPPER) -> RefinementResult:
+                 gripper: Gripper2F85 = GRIPPER, params: RefinementParams = DEFAULT_PARAMS) -> RefinementResult:
     """Refine a grasp (dissertation chapter 6).
 
     T_base_grasp: (4, 4) initial T_base_gripper (G: z approach, x closing, y along the finger width),
@@ -49,6 +49,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     scene_points_base: (M, 3) the scene (table, neighbours; may include the object), or None.
     silhouette: a segmentation mask with its camera model, used instead of the cloud silhouette
         (Algorithm 6.1) for the quality finetuning, as for thin objects in path b1.
+    params: the tunable thresholds (the refine service's ``[refinement]`` settings).
 
     Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose with
     no object near it comes back unchanged with the warning ``far_from_object``.
@@ -74,7 +75,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
             T0 = _top_down(obj, mask, gripper)
         warnings = [W.NON_FINITE_POINTS] if inputs.dropped_non_finite else []
         contact_centre = T0[:3, :3] @ (0.0, 0.0, gripper.contact_center_z_m) + T0[:3, 3]
-        far = np.linalg.norm(obj - contact_centre, axis=1).min() > MAX_GRASP_TO_OBJECT_M
+        far = np.linalg.norm(obj - contact_centre, axis=1).min() > params.max_grasp_to_object_m
 
     if far:
         timings["total"] = time.perf_counter() - start
@@ -87,7 +88,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
 
     with timed("quality_before"):
         sil_before = _silhouette(T0, obj, mask, gripper)
-        q_before = reports(sil_before, [*sil_before.centre_px, 0.0], gripper)[0] if sil_before else None
+        q_before = reports(sil_before, [*sil_before.centre_px, 0.0], gripper, params)[0] if sil_before else None
 
     with timed("direction"):
         direction = refine_direction(T0, obj, gripper)
@@ -100,7 +101,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         warnings.append(W.NO_GRASP_REGION_POINTS)
 
     with timed("depth"):
-        depth = refine_depth(coarse.T_base_grasp, obj, scene, gripper)
+        depth = refine_depth(coarse.T_base_grasp, obj, scene, gripper, params)
     if depth.no_depth_data:
         warnings.append(W.NO_DEPTH_DATA)
     elif depth.shallow:
@@ -117,7 +118,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         warnings.append(W.NO_SILHOUETTE)
     else:
         with timed("finetune"):
-            fine = finetune(sil, gripper)
+            fine = finetune(sil, gripper, params)
             T_fine = fine.T_base_grasp
         if not fine.reached_threshold:
             warnings.append(W.LOW_QUALITY)
@@ -127,7 +128,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         T_final, q_after, kept = final.T_base_grasp, None, True
         n_collide = collision_points(T_final, colliders, gripper)
         if sil is not None:
-            q_after, q_fine = _plane_reports(sil, [T_final, T_fine], gripper)
+            q_after, q_fine = _plane_reports(sil, [T_final, T_fine], gripper, params)
             if fine is not None and q_after is not None and q_fine is not None and q_after.score < q_fine.score - 1e-9:
                 n_fine = collision_points(T_fine, colliders, gripper)
                 if n_collide >= n_fine:  # lower score, no collision removed: keep the finetuned pose
@@ -137,7 +138,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
 
         def clear(T: np.ndarray) -> bool:
             return collision_points(T, colliders, gripper) == 0 and \
-                below_support_m(T, support, gripper) <= SUPPORT_TOLERANCE_M
+                below_support_m(T, support, gripper) <= params.support_tolerance_m
 
         if not clear(T_final):
             # [choice] A refined pose in collision is worth less than an earlier one without: the
@@ -148,10 +149,10 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
             if backed is not None:
                 T_final, kept = backed, False
                 n_collide = 0
-                q_after = _plane_reports(sil, [T_final], gripper)[0] if sil is not None else None
+                q_after = _plane_reports(sil, [T_final], gripper, params)[0] if sil is not None else None
                 warnings.append(W.BACKED_OFF)
                 poses["final"] = T_final
-    if n_collide or below_support_m(T_final, support, gripper) > SUPPORT_TOLERANCE_M:
+    if n_collide or below_support_m(T_final, support, gripper) > params.support_tolerance_m:
         warnings.append(W.COLLISION)
 
     timings["total"] = time.perf_counter() - start
@@ -238,10 +239,11 @@ def _silhouette(T: np.ndarray, obj: np.ndarray, mask: CameraMask | None, gripper
     return from_mask(T, mask, plane_z)
 
 
-def _plane_reports(sil: Silhouette, poses: list[np.ndarray], gripper: Gripper2F85) -> list[QualityReport | None]:
+def _plane_reports(sil: Silhouette, poses: list[np.ndarray], gripper: Gripper2F85,
+                   params: RefinementParams) -> list[QualityReport | None]:
     """Quality of each pose carried onto the silhouette's plane, in one evaluation; None for a
     pose that does not land in the image."""
     in_plane = [pose_in_plane(sil, T) for T in poses]
     found = [p for p in in_plane if p is not None]
-    scored = iter(reports(sil, np.stack(found), gripper) if found else [])
+    scored = iter(reports(sil, np.stack(found), gripper, params) if found else [])
     return [None if p is None else next(scored) for p in in_plane]

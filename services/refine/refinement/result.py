@@ -25,7 +25,7 @@ class RefinementWarning(StrEnum):
     """Why a refined pose deserves the user's attention (they travel as these strings)."""
 
     FAR_FROM_OBJECT = "far_from_object"
-    """No object point near the grasp (MAX_GRASP_TO_OBJECT_M): the pose is returned unchanged."""
+    """No object point near the grasp (``RefinementParams.max_grasp_to_object_m``): the pose is returned unchanged."""
     NON_FINITE_POINTS = "non_finite_points"
     """Cloud rows with NaN or inf were left out."""
     NO_SURFACE_DATA = "no_surface_data"
