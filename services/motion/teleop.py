@@ -1,8 +1,8 @@
 """The assisted velocity control on the arm: three inputs from ``motion/teleop`` to velocity commands.
 
-A control loop at ``CONTROL_HZ`` steps :class:`~services.motion.assisted.AssistedController` with
+A control loop at ``AssistParams.control_hz`` steps :class:`~services.motion.assisted.AssistedController` with
 the latest inputs and the measured gripper pose, and sends its twist as a velocity command with a
-short deadman. Safety: inputs older than ``INPUT_TIMEOUT_S`` count as released (a lost operator
+short deadman. Safety: inputs older than ``input_timeout_s`` count as released (a lost operator
 link stops the arm); the deadman stops the arm when this service dies or hangs; ``motion/stop``
 ends the session.
 """
@@ -16,14 +16,8 @@ from schemas.errors import HitlError
 from schemas.motion import AssistState, TeleopInput
 from services.core.gripper import GRIPPER
 from services.motion.arm import ArmClient
-from services.motion.assisted import AssistedController, Command, PregraspTarget
+from services.motion.assisted import DEFAULT_ASSIST, AssistedController, AssistParams, Command, PregraspTarget
 
-#: Control loop rate (Hz).
-CONTROL_HZ = 20.0
-#: Deadman of each velocity command (s): a few control periods, so one late step does not brake.
-VELOCITY_DEADMAN_S = 0.25
-#: Inputs older than this count as released (s): the operator's device sends them at 10 Hz or more.
-INPUT_TIMEOUT_S = 0.3
 #: The gripper counts as open above this commanded width (m).
 OPEN_WIDTH_M = GRIPPER.stroke_m - 0.005
 #: The state is published at least this often (s), and at once on a mode change.
@@ -44,11 +38,13 @@ def state_message(cmd: Command | None, controller: AssistedController, active: b
 class AssistSession:
     """One run of the assisted velocity control, from a selected point until stopped."""
 
-    def __init__(self, arm: ArmClient, target: PregraspTarget, stop: threading.Event, publish) -> None:
+    def __init__(self, arm: ArmClient, target: PregraspTarget, stop: threading.Event, publish,
+                 params: AssistParams = DEFAULT_ASSIST) -> None:
         self.arm = arm
         self.stop = stop
         self.publish = publish
-        self.controller = AssistedController()
+        self.params = params
+        self.controller = AssistedController(params=params)
         self.controller.select(target)
         self._inputs = (0, 0, 0)
         self._inputs_at = 0.0
@@ -60,12 +56,12 @@ class AssistSession:
 
     def inputs(self) -> tuple[int, int, int]:
         with self._lock:
-            fresh = time.monotonic() - self._inputs_at < INPUT_TIMEOUT_S
+            fresh = time.monotonic() - self._inputs_at < self.params.input_timeout_s
             return self._inputs if fresh else (0, 0, 0)
 
     def run(self) -> None:
         """The control loop; returns when ``stop`` is set or the arm fails."""
-        period = 1.0 / CONTROL_HZ
+        period = 1.0 / self.params.control_hz
         last_mode, last_published = None, 0.0
         cmd = None
         try:
@@ -76,7 +72,7 @@ class AssistSession:
                 if cmd.gripper is not None:
                     self.arm.send_gripper(cmd.gripper)
                 elif any(cmd.twist_base):
-                    self.arm.velocity(cmd.twist_base, VELOCITY_DEADMAN_S)
+                    self.arm.velocity(cmd.twist_base, self.params.velocity_deadman_s)
                 elif state.mode == "velocity":
                     self.arm.stop()  # no input: brake now instead of waiting for the deadman
                 now = time.monotonic()

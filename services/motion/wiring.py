@@ -22,7 +22,7 @@ from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteReq
 from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.motion.arm import ArmClient
-from services.motion.assisted import AssistedInputError, pregrasp_target
+from services.motion.assisted import AssistedInputError, AssistParams, pregrasp_target
 from services.motion.execution import ExecutionParams, execute_grasp
 from services.motion.teleop import AssistSession, state_message
 from services.core.frames import RGBD
@@ -42,6 +42,8 @@ class MotionConfig(ServiceConfig):
     ], min_length=1)
     """The predefined view poses for scanning (T_base_gripper), sec. 7.1."""
     view_speed_mps: float = Field(0.25, gt=0, le=0.5)
+    assist: AssistParams = Field(default_factory=AssistParams)
+    """The assisted velocity control (sec. 7.2): rates, speed limits, switches, input and deadman timeouts."""
 
 
 class Motion:
@@ -131,7 +133,7 @@ class Motion:
         except AssistedInputError as exc:
             raise BadRequest(str(exc), field=exc.field) from None
         self._claim("assist")  # held by the session's thread until it ends
-        session = AssistSession(self.arm, target, self._stop, self._assist_state.put)
+        session = AssistSession(self.arm, target, self._stop, self._assist_state.put, self.config.assist)
         self._session = session
 
         def run() -> None:

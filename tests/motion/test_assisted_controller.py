@@ -13,10 +13,7 @@ from scipy.spatial.transform import Rotation
 from services.motion.assisted import (AssistedController, AssistedInputError, Mode, ObjectFrame, PregraspTarget,
                                       gripper_pose, pregrasp_pose)
 from services.motion.assisted import controller as controller_module
-from services.motion.assisted.params import (CURSOR_RATE_PX_S, DIRECTION_R_RATE_MPS, FINAL_DEPTH_RATE_MPS,
-                                             FINAL_IDLE_S, FINETUNE_RADIUS_M, FINETUNE_ROLL_RATE_RADPS,
-                                             FINETUNE_X_RATE_MPS, FINETUNE_Y_RATE_MPS, GAMMA_RAD,
-                                             MAX_ANGULAR_SPEED_RADPS, MAX_LINEAR_SPEED_MPS, PREGRASP_DISTANCE_M)
+from services.motion.assisted.params import DEFAULT_ASSIST as P, GAMMA_RAD, PREGRASP_DISTANCE_M, AssistParams
 from services.motion.assisted.sphere import angular_jacobian_printed, linear_jacobian
 
 POINT = np.array([0.5, 0.2, 0.05])
@@ -93,7 +90,7 @@ def in_finetune(t=0.0) -> AssistedController:
 
 def in_final(t=0.0) -> AssistedController:
     ctl = in_finetune(t)
-    assert ctl.step(t + FINAL_IDLE_S, ZERO, on_sphere(r=0.039), True).mode is Mode.FINAL
+    assert ctl.step(t + P.final_idle_s, ZERO, on_sphere(r=0.039), True).mode is Mode.FINAL
     return ctl
 
 
@@ -139,8 +136,8 @@ def test_closed_loop_reaches_the_expected_sphere_points():
     loop.run((0, 0, -1), until=Mode.FINETUNE)
     switch = loop.commands[-1].switches[0]
     assert (switch.from_mode, switch.to_mode) == (Mode.DIRECTION, Mode.FINETUNE)
-    assert switch.t_s - t_start == pytest.approx((r0 - FINETUNE_RADIUS_M) / DIRECTION_R_RATE_MPS, abs=2 * loop.dt)
-    assert FINETUNE_RADIUS_M - 2 * DIRECTION_R_RATE_MPS * loop.dt < loop.sphere()[2] < FINETUNE_RADIUS_M
+    assert switch.t_s - t_start == pytest.approx((r0 - P.finetune_radius_m) / P.direction_r_rate_mps, abs=2 * loop.dt)
+    assert P.finetune_radius_m - 2 * P.direction_r_rate_mps * loop.dt < loop.sphere()[2] < P.finetune_radius_m
     # holding c3 on does nothing now: it is the roll channel of finetuning, and must be pressed anew
     assert all(c.twist_base == (0.0,) * 6 and c.mode is Mode.FINETUNE for c in loop.run((0, 0, -1), 1.0))
 
@@ -148,23 +145,23 @@ def test_closed_loop_reaches_the_expected_sphere_points():
     loop.run(ZERO, 0.1)
     T0 = loop.T.copy()
     loop.run((1, 0, 0), 1.0)
-    np.testing.assert_allclose(loop.T[:3, 3] - T0[:3, 3], FINETUNE_X_RATE_MPS * 1.0 * T0[:3, 0], atol=1e-9)
+    np.testing.assert_allclose(loop.T[:3, 3] - T0[:3, 3], P.finetune_x_rate_mps * 1.0 * T0[:3, 0], atol=1e-9)
     np.testing.assert_allclose(loop.T[:3, :3], T0[:3, :3], atol=1e-12)
     T0 = loop.T.copy()
     loop.run((0, 0, 1), 0.5)
     roll = Rotation.from_matrix(T0[:3, :3].T @ loop.T[:3, :3]).as_rotvec()
-    np.testing.assert_allclose(roll, [0, 0, FINETUNE_ROLL_RATE_RADPS * 0.5], atol=1e-9)
+    np.testing.assert_allclose(roll, [0, 0, P.finetune_roll_rate_radps * 0.5], atol=1e-9)
     np.testing.assert_allclose(loop.T[:3, 3], T0[:3, 3], atol=1e-12)
 
     # 3 s without input -> final stage, exactly 3 s after the last input
     t_last_input = loop.t - loop.dt
     loop.run(ZERO, until=Mode.FINAL)
-    assert loop.commands[-1].switches[0].t_s == pytest.approx(t_last_input + FINAL_IDLE_S, abs=loop.dt)
+    assert loop.commands[-1].switches[0].t_s == pytest.approx(t_last_input + P.final_idle_s, abs=loop.dt)
 
     # final: c3 - goes deeper along z_G, c1 + closes once, c2 goes back to finetuning
     T0 = loop.T.copy()
     loop.run((0, 0, -1), 1.0)
-    np.testing.assert_allclose(loop.T[:3, 3] - T0[:3, 3], FINAL_DEPTH_RATE_MPS * 1.0 * T0[:3, 2], atol=1e-9)
+    np.testing.assert_allclose(loop.T[:3, 3] - T0[:3, 3], P.final_depth_rate_mps * 1.0 * T0[:3, 2], atol=1e-9)
     requests = [c.gripper for c in loop.run((1, 0, 0), 0.5)]
     assert requests[0] == "close" and requests[1:] == [None] * (len(requests) - 1) and not loop.gripper_open
     loop.run(ZERO, 0.05)
@@ -186,8 +183,8 @@ def test_the_pointing_check_fails_with_the_printed_angular_jacobian(monkeypatch)
 # --- switches ------------------------------------------------------------------------------------------
 def test_direction_switches_to_finetune_below_0_04_m():
     ctl = in_direction()
-    assert ctl.step(1.0, ZERO, on_sphere(r=FINETUNE_RADIUS_M + 1e-6), True).mode is Mode.DIRECTION
-    cmd = ctl.step(1.1, ZERO, on_sphere(r=FINETUNE_RADIUS_M - 1e-6), True)
+    assert ctl.step(1.0, ZERO, on_sphere(r=P.finetune_radius_m + 1e-6), True).mode is Mode.DIRECTION
+    cmd = ctl.step(1.1, ZERO, on_sphere(r=P.finetune_radius_m - 1e-6), True)
     assert cmd.mode is Mode.FINETUNE and "< 0.04 m" in cmd.switches[0].reason
     assert cmd.switches[0].t_s == 1.1
 
@@ -195,8 +192,8 @@ def test_direction_switches_to_finetune_below_0_04_m():
 def test_finetune_switches_to_final_after_3_s_without_input():
     ctl = in_finetune(t=10.0)
     T = on_sphere(r=0.039)
-    assert ctl.step(10.0 + FINAL_IDLE_S - 1e-3, ZERO, T, True).mode is Mode.FINETUNE
-    cmd = ctl.step(10.0 + FINAL_IDLE_S, ZERO, T, True)
+    assert ctl.step(10.0 + P.final_idle_s - 1e-3, ZERO, T, True).mode is Mode.FINETUNE
+    cmd = ctl.step(10.0 + P.final_idle_s, ZERO, T, True)
     assert cmd.mode is Mode.FINAL and "no input for 3 s" in cmd.switches[0].reason
     # an input restarts the 3 s
     ctl = in_finetune(t=10.0)
@@ -215,7 +212,7 @@ def test_a_held_key_keeps_finetuning_even_while_it_is_ignored():
         assert cmd.mode is Mode.FINETUNE and cmd.twist_base == (0.0,) * 6
     ctl.step(10.5, ZERO, on_sphere(r=0.039), True)                # released
     cmd = ctl.step(10.6, (0, 0, -1), on_sphere(r=0.039), True)    # pressed anew: roll
-    assert cmd.twist_base[3:] == pytest.approx(tuple(-FINETUNE_ROLL_RATE_RADPS * on_sphere(r=0.039)[:3, 2]))
+    assert cmd.twist_base[3:] == pytest.approx(tuple(-P.finetune_roll_rate_radps * on_sphere(r=0.039)[:3, 2]))
 
 
 def test_final_stage_channels():
@@ -230,8 +227,8 @@ def test_final_stage_channels():
     ctl.step(4.5, ZERO, T, True)
     deeper = ctl.step(4.6, (0, 0, -1), T, True).twist_base
     back = ctl.step(4.7, (0, 0, 1), T, True).twist_base
-    np.testing.assert_allclose(deeper[:3], FINAL_DEPTH_RATE_MPS * T[:3, 2], atol=1e-15)
-    np.testing.assert_allclose(back[:3], -FINAL_DEPTH_RATE_MPS * T[:3, 2], atol=1e-15)
+    np.testing.assert_allclose(deeper[:3], P.final_depth_rate_mps * T[:3, 2], atol=1e-15)
+    np.testing.assert_allclose(back[:3], -P.final_depth_rate_mps * T[:3, 2], atol=1e-15)
     assert deeper[3:] == (0.0, 0.0, 0.0)
     for c2 in (1, -1):
         ctl = in_final()
@@ -245,8 +242,8 @@ def test_finetune_rates_are_eq_7_19_in_the_gripper_frame():
     T = on_sphere(phi=2.0, theta=1.2, r=0.039)
     ctl = in_finetune()
     twist = np.array(ctl.step(1.0, (1, -1, 1), T, True).twist_base)
-    np.testing.assert_allclose(T[:3, :3].T @ twist[:3], [FINETUNE_X_RATE_MPS, -FINETUNE_Y_RATE_MPS, 0], atol=1e-15)
-    np.testing.assert_allclose(T[:3, :3].T @ twist[3:], [0, 0, FINETUNE_ROLL_RATE_RADPS], atol=1e-15)
+    np.testing.assert_allclose(T[:3, :3].T @ twist[:3], [P.finetune_x_rate_mps, -P.finetune_y_rate_mps, 0], atol=1e-15)
+    np.testing.assert_allclose(T[:3, :3].T @ twist[3:], [0, 0, P.finetune_roll_rate_radps], atol=1e-15)
 
 
 def test_direction_rates_are_eq_7_2_through_the_jacobian():
@@ -277,7 +274,7 @@ def test_cursor_and_confirmation():
     assert cmd.cursor_px == (319.5, 239.5) and cmd.select_px is None and "select" in cmd.note.lower()
     for k in range(1, 101):
         cmd = ctl.step(k * 0.01, (1, -1, 0), T, True)
-    assert cmd.cursor_px == pytest.approx((319.5 + CURSOR_RATE_PX_S, 239.5 - CURSOR_RATE_PX_S))
+    assert cmd.cursor_px == pytest.approx((319.5 + P.cursor_rate_px_s, 239.5 - P.cursor_rate_px_s))
     for k in range(101, 1101):
         cmd = ctl.step(k * 0.01, (1, 1, 0), T, True)
     assert cmd.cursor_px == (639.0, 479.0)                                 # clamped to the image
@@ -296,7 +293,7 @@ def test_pregrasp_move_is_hold_to_run_and_capped():
     assert ctl.step(0.0, ZERO, T_far, True).twist_base == (0.0,) * 6
     cmd = ctl.step(0.1, (0, 0, 1), T_far, True)
     v, w = norms(cmd)
-    assert cmd.limited and max(v / MAX_LINEAR_SPEED_MPS, w / MAX_ANGULAR_SPEED_RADPS) == pytest.approx(1.0)
+    assert cmd.limited and max(v / P.max_linear_speed_mps, w / P.max_angular_speed_radps) == pytest.approx(1.0)
     to_goal = target().T_base_pregrasp[:3, 3] - T_far[:3, 3]
     np.testing.assert_allclose(np.cross(cmd.twist_base[:3], to_goal), 0, atol=1e-15)   # straight line
 
@@ -351,7 +348,7 @@ def test_twist_at_large_radius_is_capped_keeping_its_direction():
     phi, theta, r = math.pi + 0.3, 1.2, 2.0
     cmd = ctl.step(1.0, (1, 1, 1), on_sphere(phi, theta, r), True)
     unbounded = controller_module.jacobian(FRAME, phi, theta, r) @ [0.1, 0.1, 0.015]
-    assert cmd.limited and norms(cmd)[0] == pytest.approx(MAX_LINEAR_SPEED_MPS)
+    assert cmd.limited and norms(cmd)[0] == pytest.approx(P.max_linear_speed_mps)
     np.testing.assert_allclose(np.array(cmd.twist_base) / np.linalg.norm(cmd.twist_base),
                                unbounded / np.linalg.norm(unbounded), atol=1e-12)
 
@@ -364,7 +361,7 @@ segments = st.lists(st.tuples(st.tuples(*[st.sampled_from((-1, 0, 1))] * 3), st.
 @given(segments, st.floats(0.002, 0.05), st.floats(0.01, 0.2), st.sampled_from(["top-down", "side", "far"]))
 def test_twists_never_exceed_the_limits(segments, max_linear, max_angular, start):
     """Random input sequences in closed loop from random starts, with limits small enough to bind."""
-    ctl = AssistedController(max_linear_speed_mps=max_linear, max_angular_speed_radps=max_angular)
+    ctl = AssistedController(params=AssistParams(max_linear_speed_mps=max_linear, max_angular_speed_radps=max_angular))
     approach = "side" if start == "side" else "top-down"
     ctl.select(target(approach))
     T = target(approach).T_base_pregrasp if start != "far" else on_sphere(phi=2.0, theta=1.0, r=0.5)
@@ -375,3 +372,22 @@ def test_twists_never_exceed_the_limits(segments, max_linear, max_angular, start
             assert v <= max_linear * (1 + 1e-12) and w <= max_angular * (1 + 1e-12)
             if inputs == ZERO:
                 assert cmd.twist_base == (0.0,) * 6
+
+
+def test_the_switches_and_rates_are_parameters():
+    params = AssistParams(final_idle_s=1.0, finetune_radius_m=0.06, finetune_x_rate_mps=0.02)
+    ctl = AssistedController(params=params)
+    ctl.select(target())
+    assert ctl.step(0.0, ZERO, target().T_base_pregrasp, True).mode is Mode.DIRECTION
+    assert ctl.step(0.1, ZERO, on_sphere(r=0.05), True).mode is Mode.FINETUNE  # 0.05 < 0.06
+    T = on_sphere(r=0.05)
+    twist = ctl.step(0.2, (1, 0, 0), T, True).twist_base
+    np.testing.assert_allclose(T[:3, :3].T @ twist[:3], [0.02, 0, 0], atol=1e-15)
+    assert ctl.step(1.2, ZERO, T, True).mode is Mode.FINAL  # 1 s after the last input
+
+
+@pytest.mark.parametrize("field, value", [("final_idle_s", 0.0), ("max_linear_speed_mps", float("nan")),
+                                          ("velocity_deadman_s", 0.01)])
+def test_bad_assist_parameters_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        AssistParams(**{field: value})

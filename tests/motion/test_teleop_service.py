@@ -13,8 +13,10 @@ from schemas.errors import ErrorCode, RemoteError
 from schemas.motion import AssistRequest, AssistState, MotionStopReply, MotionStopRequest, TeleopInput, ViewRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
-from services.motion.teleop import INPUT_TIMEOUT_S, VELOCITY_DEADMAN_S
+from services.motion.assisted import DEFAULT_ASSIST
 from tests.sim.test_sim_service import StateLog, position
+
+INPUT_TIMEOUT_S, VELOCITY_DEADMAN_S = DEFAULT_ASSIST.input_timeout_s, DEFAULT_ASSIST.velocity_deadman_s
 
 
 def clicked_frame(sim):

@@ -36,11 +36,14 @@ returns a ``Command`` (twist of G in B, or a gripper request, the mode, the swit
 the object frame and the Jacobians of eqs 7.6-7.18; ``params`` every constant. No Zenoh here.
 """
 from .checks import AssistedInputError
+from .params import DEFAULT_ASSIST, AssistParams
 from .controller import NOTES, AssistedController, Command, Mode, SphereCoordinates, Switch, bound_twist
 from .pregrasp import PregraspTarget, deproject_image, deproject_pixel, points_above, pregrasp_pose, pregrasp_target
 from .sphere import ObjectFrame, angular_jacobian, angular_jacobian_printed, gripper_pose, jacobian, linear_jacobian
 
 __all__ = [
+    "DEFAULT_ASSIST",
+    "AssistParams",
     "AssistedController", "AssistedInputError", "Command", "Mode", "NOTES", "ObjectFrame", "PregraspTarget",
     "SphereCoordinates", "Switch", "angular_jacobian", "angular_jacobian_printed", "bound_twist",
     "deproject_image", "deproject_pixel", "gripper_pose", "jacobian", "linear_jacobian", "points_above",

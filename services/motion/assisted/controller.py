@@ -23,11 +23,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .checks import AssistedInputError, check_bool, check_inputs, check_pose, check_time
-from .params import (CURSOR_MAX_STEP_S, CURSOR_RATE_PX_S, DIRECTION_PHI_RATE_RADPS, DIRECTION_R_RATE_MPS,
-                     DIRECTION_THETA_RATE_RADPS, FINAL_DEPTH_RATE_MPS, FINAL_IDLE_S, FINETUNE_RADIUS_M,
-                     FINETUNE_ROLL_RATE_RADPS, FINETUNE_X_RATE_MPS, FINETUNE_Y_RATE_MPS, GAMMA_RAD,
-                     MAX_ANGULAR_SPEED_RADPS, MAX_LINEAR_SPEED_MPS, PREGRASP_ANGLE_TOL_RAD, PREGRASP_GAIN_PER_S,
-                     PREGRASP_POSITION_TOL_M)
+from .params import DEFAULT_ASSIST, GAMMA_RAD, AssistParams
 from .pregrasp import PregraspTarget
 from .sphere import ObjectFrame, jacobian
 
@@ -126,19 +122,13 @@ class AssistedController:
     """
 
     def __init__(self, *, image_size_px: tuple[int, int] = (640, 480), gamma_rad: float = GAMMA_RAD,
-                 max_linear_speed_mps: float = MAX_LINEAR_SPEED_MPS,
-                 max_angular_speed_radps: float = MAX_ANGULAR_SPEED_RADPS) -> None:
+                 params: AssistParams = DEFAULT_ASSIST) -> None:
         width, height = image_size_px
         if not (width >= 1 and height >= 1):
             raise AssistedInputError("image_size_px", repr(image_size_px), "must be (width, height), both >= 1")
-        for name, value in (("max_linear_speed_mps", max_linear_speed_mps),
-                            ("max_angular_speed_radps", max_angular_speed_radps)):
-            if not (math.isfinite(value) and value > 0):
-                raise AssistedInputError(name, repr(value), "must be a finite speed > 0")
+        self.params = params
         self._image_max_px = np.array([width - 1, height - 1], dtype=float)
         self._gamma_rad = float(gamma_rad)
-        self._max_linear_mps = float(max_linear_speed_mps)
-        self._max_angular_radps = float(max_angular_speed_radps)
         self._mode = Mode.PREGRASP
         self._target: PregraspTarget | None = None
         self._frame: ObjectFrame | None = None
@@ -190,7 +180,7 @@ class AssistedController:
         T = check_pose(T_base_gripper, "T_base_gripper")
         is_open = check_bool(gripper_open, "gripper_open")
         # Every input is valid: from here on the state changes.
-        dt = 0.0 if self._t_s is None else min(t - self._t_s, CURSOR_MAX_STEP_S)
+        dt = 0.0 if self._t_s is None else min(t - self._t_s, self.params.cursor_max_step_s)
         self._t_s = t
         if self._entered_s is None:
             self._entered_s = t
@@ -206,7 +196,7 @@ class AssistedController:
         self._automatic_switch(t, raw, T, sphere)
         c = np.where(self._latched, 0, raw)
         twist, gripper, select_px = self._act(c, T, is_open, dt, sphere)
-        twist, limited = bound_twist(twist, self._max_linear_mps, self._max_angular_radps)
+        twist, limited = bound_twist(twist, self.params.max_linear_speed_mps, self.params.max_angular_speed_radps)
 
         switches = tuple(Switch(t, a, b, why) for a, b, why in self._pending)
         self._pending.clear()
@@ -226,15 +216,16 @@ class AssistedController:
 
     def _automatic_switch(self, t: float, raw: np.ndarray, T: np.ndarray, sphere: SphereCoordinates | None) -> None:
         """The switches of Fig. 7.4, checked before the step acts."""
+        p = self.params
         if self._mode is Mode.PREGRASP and self._target is not None:
             dp_m, drot_rad = self._pregrasp_error(T)
-            if np.linalg.norm(dp_m) < PREGRASP_POSITION_TOL_M and np.linalg.norm(drot_rad) < PREGRASP_ANGLE_TOL_RAD:
+            if np.linalg.norm(dp_m) < p.pregrasp_position_tol_m and np.linalg.norm(drot_rad) < p.pregrasp_angle_tol_rad:
                 self._switch(Mode.DIRECTION, f"reached the pre-grasp pose ({1e3 * np.linalg.norm(dp_m):.1f} mm, "
                                              f"{math.degrees(np.linalg.norm(drot_rad)):.1f} deg off)")
-        elif self._mode is Mode.DIRECTION and sphere.r_m < FINETUNE_RADIUS_M:
-            self._switch(Mode.FINETUNE, f"r = {sphere.r_m:.4f} m < {FINETUNE_RADIUS_M} m")
-        elif self._mode is Mode.FINETUNE and t - max(self._last_input_s, self._entered_s) >= FINAL_IDLE_S:
-            self._switch(Mode.FINAL, f"no input for {FINAL_IDLE_S:g} s")
+        elif self._mode is Mode.DIRECTION and sphere.r_m < p.finetune_radius_m:
+            self._switch(Mode.FINETUNE, f"r = {sphere.r_m:.4f} m < {p.finetune_radius_m} m")
+        elif self._mode is Mode.FINETUNE and t - max(self._last_input_s, self._entered_s) >= p.final_idle_s:
+            self._switch(Mode.FINAL, f"no input for {p.final_idle_s:g} s")
         elif self._mode is Mode.FINAL and raw[1] != 0 and not self._latched[1]:
             # "the second input channel to return to the previous control mode": final is entered
             # only from finetuning, so that is the previous mode.
@@ -249,31 +240,32 @@ class AssistedController:
     def _act(self, c: np.ndarray, T: np.ndarray, is_open: bool, dt: float,
              sphere: SphereCoordinates | None) -> tuple[np.ndarray, GripperRequest | None, tuple[float, float] | None]:
         """The mode's answer to the (unlatched) inputs c: (twist, gripper request, selected pixel)."""
+        p = self.params
         twist = np.zeros(6)
         R_base_gripper = T[:3, :3]
         if self._mode is Mode.PREGRASP:
             if self._target is None:
-                self._cursor_px = np.clip(self._cursor_px + c[:2] * CURSOR_RATE_PX_S * dt, 0.0, self._image_max_px)
+                self._cursor_px = np.clip(self._cursor_px + c[:2] * p.cursor_rate_px_s * dt, 0.0, self._image_max_px)
                 if c[2] == 1:
                     self._latched[2] = True  # one confirmation per press
                     return twist, None, (float(self._cursor_px[0]), float(self._cursor_px[1]))
             elif c[2] == 1:  # hold to run
                 dp_m, drot_rad = self._pregrasp_error(T)
-                twist = PREGRASP_GAIN_PER_S * np.concatenate([dp_m, drot_rad])
+                twist = p.pregrasp_gain_per_s * np.concatenate([dp_m, drot_rad])
             elif c[2] == -1:
                 self._target = self._frame = None
                 self._switch(Mode.PREGRASP, "c3 -: selection cancelled")
         elif self._mode is Mode.DIRECTION and c.any():
             # eq. (7.2): (phi', theta', r') from the inputs; eq. (7.18): the twist through J
-            rates = c * np.array([DIRECTION_PHI_RATE_RADPS, DIRECTION_THETA_RATE_RADPS, DIRECTION_R_RATE_MPS])
+            rates = c * np.array([p.direction_phi_rate_radps, p.direction_theta_rate_radps, p.direction_r_rate_mps])
             twist = jacobian(self._frame, sphere.phi_rad, sphere.theta_rad, sphere.r_m) @ rates
         elif self._mode is Mode.FINETUNE:  # eq. (7.19): x, y and roll in G, sent in B
-            twist[:3] = R_base_gripper @ [c[0] * FINETUNE_X_RATE_MPS, c[1] * FINETUNE_Y_RATE_MPS, 0.0]
-            twist[3:] = R_base_gripper @ [0.0, 0.0, c[2] * FINETUNE_ROLL_RATE_RADPS]
+            twist[:3] = R_base_gripper @ [c[0] * p.finetune_x_rate_mps, c[1] * p.finetune_y_rate_mps, 0.0]
+            twist[3:] = R_base_gripper @ [0.0, 0.0, c[2] * p.finetune_roll_rate_radps]
         elif self._mode is Mode.FINAL:
             if c[0] != 0:
                 request: GripperRequest = "close" if c[0] == 1 else "open"
                 # Only a request that changes the gripper: a held key does not repeat it.
                 return twist, (request if (request == "close") == is_open else None), None
-            twist[:3] = R_base_gripper @ [0.0, 0.0, -c[2] * FINAL_DEPTH_RATE_MPS]  # c3 - deeper, as r' in eq. (7.2)
+            twist[:3] = R_base_gripper @ [0.0, 0.0, -c[2] * p.final_depth_rate_mps]  # c3 - deeper, as r' in eq. (7.2)
         return twist, None, None
