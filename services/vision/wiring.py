@@ -1,5 +1,6 @@
 """The vision service's queries: ``vision/segment`` (sec. 4.2), ``vision/scene`` (two-view fusion,
-sec. 4.3) and ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3)."""
+sec. 4.3) and ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3). The segmenter,
+the object database and their thresholds are built from the settings when the service starts."""
 from __future__ import annotations
 
 import functools
@@ -8,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from schemas import keys
 from schemas.driver import CaptureRequest, RGBDBurst
@@ -23,14 +24,12 @@ from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.core.frames import RGBD
 from services.vision.fusion import FusionError, ViewCache, fuse_views
-from services.vision.known import ObjectDatabase
+from services.vision.known import AcceptLimits, ObjectDatabase
 from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
-from services.vision.segmentation import make_segmenter
-from services.vision.selection import DEFAULT_GRASPABLE, select_and_vote
-
-#: Longest the vision service waits for a burst it captures itself (s).
-CAPTURE_TIMEOUT_S = 10.0
+from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
+from services.vision.segmentation.model_free import ModelFreeConfig
+from services.vision.selection import DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, select_and_vote
 
 #: The object frame's name in the poses ``vision/locate`` returns.
 FRAME_OBJECT = "object"
@@ -75,18 +74,38 @@ def scene(request: SceneRequest, cache: ViewCache | None = None) -> SceneReply:
 class VisionConfig(ServiceConfig):
     graspable: list[str] = Field(default_factory=lambda: list(DEFAULT_GRASPABLE))
     """Class names the user may pick (the graspable-object list of sec. 4.2)."""
-    segmenter: str = "model_free"
-    """The segmentation backend (services/vision/segmentation)."""
+    user_point_radius_px: float = Field(USER_POINT_RADIUS_PX, gt=0, le=500)
+    """The closest graspable instance within this many pixels of the user's pixel is selected (sec. 4.2)."""
+    segmenter: str = DEFAULT_BACKEND
+    """The segmentation backend (services/vision/segmentation: ``BACKENDS``)."""
+    model_free: ModelFreeConfig = Field(default_factory=ModelFreeConfig)
+    """Thresholds of the ``model_free`` backend (services/vision/segmentation/model_free.py)."""
+    locate: AcceptLimits = Field(default_factory=AcceptLimits)
+    """When a known object's located pose is suggested as accepted (services/vision/known/pose.py)."""
     object_db: Path | None = None
     """The known-object database folder; None: ``$HITL_OBJECT_DB``, else ``~/.local/share/hitl/objects``."""
+    capture_timeout_s: float = Field(10.0, gt=0, le=120)
+    """[choice] Longest the service waits for a burst it captures itself: a 30-frame burst renders in
+    about 3 s in the simulated world."""
+
+    @field_validator("segmenter")
+    @classmethod
+    def _known_backend(cls, value: str) -> str:
+        if value not in BACKENDS:
+            raise ValueError(f"unknown segmentation backend {value!r}; known: {', '.join(sorted(BACKENDS))}")
+        return value
+
+    def make_segmenter(self):
+        """The configured backend; the model-free one with its thresholds."""
+        return make_segmenter(self.segmenter, **({"config": self.model_free} if self.segmenter == "model_free" else {}))
 
 
 class Vision:
     def __init__(self, service: Service, config: VisionConfig) -> None:
         self.service = service
         self.config = config
-        self.segmenter = make_segmenter(config.segmenter)
-        self.objects = ObjectDatabase(config.object_db)
+        self.segmenter = config.make_segmenter()
+        self.objects = ObjectDatabase(config.object_db, accept=config.locate)
         service.query(keys.VISION_SEGMENT, self.segment)
         self.views = ViewCache()
         service.query(keys.VISION_SCENE, functools.partial(scene, cache=self.views))
@@ -95,7 +114,7 @@ class Vision:
     def _burst(self, given: list[RGBDFrame], n_frames: int) -> list[RGBDFrame]:
         """The request's frames, or a burst the service captures from the hand camera."""
         return given or call(self.service.session, keys.camera_capture().key(self.config.robot),
-                             CaptureRequest(n_frames=n_frames), RGBDBurst, CAPTURE_TIMEOUT_S).frames
+                             CaptureRequest(n_frames=n_frames), RGBDBurst, self.config.capture_timeout_s).frames
 
     def segment(self, request: SegmentRequest) -> SegmentReply:
         messages = self._burst(request.frames, request.n_frames)
@@ -103,7 +122,8 @@ class Vision:
         check_pixel(frames[0], request.pixel_uv)
         u, v = request.pixel_uv
         graspable = request.graspable if request.graspable is not None else self.config.graspable
-        result = select_and_vote([self.segmenter.segment(f) for f in frames], (u, v), graspable)
+        result = select_and_vote([self.segmenter.segment(f) for f in frames], (u, v), graspable,
+                                 self.config.user_point_radius_px)
         frame = messages[result.frame_index] if result.frame_index is not None else None
         return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,
                             mask=result.mask, bbox_px=None if result.instance is None else result.instance.bbox_px,
@@ -124,7 +144,8 @@ class Vision:
         if len({f.shape for f in frames}) > 1:
             raise BadRequest("the frames of a burst must have one image size", field="frames")
         search = find_known_object(locator, frames, self.segmenter.segment(frames[0]),
-                                   class_name=obj.class_name, pixel_uv=request.pixel_uv)
+                                   class_name=obj.class_name, pixel_uv=request.pixel_uv,
+                                   radius_px=self.config.user_point_radius_px)
         inst = search.instance
         shown = dict(mask=None if inst is None else inst.mask, bbox_px=None if inst is None else inst.bbox_px)
         found = search.result

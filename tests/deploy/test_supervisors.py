@@ -15,11 +15,14 @@ from schemas.errors import CallTimeout, Unavailable
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import client_of
+from services.orchestrator.system import load_system
 from tests.conftest import REPO, free_port, wait_for_token
 
-GPU_BOX_SERVICES = ("vision", "detect")
-WHEELCHAIR_SERVICES = ("refine", "motion", "orchestrator", "camera", "arm", "sim")
-WHEELCHAIR_PROGRAMS = ("refine", "motion", "orchestrator", "sim")
+SYSTEM = load_system()  # deploy/system.toml: which program runs where and which services it holds
+PROGRAMS = {m: tuple(SYSTEM.on(m)) for m in SYSTEM.machines}
+HELD = {m: tuple(s for e in SYSTEM.on(m).values() for s in e.holds) for m in SYSTEM.machines}
+GPU_BOX_SERVICES = HELD["gpu-box"]
+WHEELCHAIR_SERVICES = HELD["wheelchair"]
 
 
 def program_pids(env: dict, machine: str) -> dict[str, int]:
@@ -62,8 +65,8 @@ def test_up_restart_down(env, tmp_path):
     try:
         assert up.returncode == 0, up.stdout + up.stderr
         pids = {m: program_pids(env, m) for m in ("gpu-box", "wheelchair")}
-        assert set(pids["gpu-box"]) == {"router", *GPU_BOX_SERVICES}
-        assert set(pids["wheelchair"]) == {"router", *WHEELCHAIR_PROGRAMS}
+        assert set(pids["gpu-box"]) == {"router", *PROGRAMS["gpu-box"]}
+        assert set(pids["wheelchair"]) == {"router", *PROGRAMS["wheelchair"]}
         supervisors = [int((tmp_path / "run" / m / "supervisord.pid").read_text()) for m in ("gpu-box", "wheelchair")]
 
         # Seen from the wheelchair router, the GPU box's services are there too: the routers are linked.

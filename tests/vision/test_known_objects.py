@@ -14,7 +14,7 @@ import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.world import SimWorld
 from services.vision.known import KnownObjectError, ObjectDatabase, model_from_cloud
 from services.vision.known.__main__ import main as known_cli
-from services.vision.known.pose import ACCEPT_MIN_FITNESS, KnownObjectLocator
+from services.vision.known.pose import DEFAULT_ACCEPT, KnownObjectLocator
 from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
 
 SCENE = ["box_long", "mug", "bottle", "banana", "cup", "remote"]
@@ -102,7 +102,7 @@ def test_a_bounding_box_crop_finds_the_box_and_says_the_table_lowers_the_fitness
     result = db.locator("box_long").locate(frames, bbox_px=bbox)
     dt, dr = pose_error(result.T_base_obj, truth[k].T_base_obj, specs[k])
     assert dt < POSITION_TOL_M and dr < ROTATION_TOL_DEG, f"{dt * 1e3:.1f} mm, {dr:.1f} deg"
-    assert result.fitness < ACCEPT_MIN_FITNESS and "explains" in result.reason   # the table in the box
+    assert result.fitness < DEFAULT_ACCEPT.min_fitness and "explains" in result.reason   # the table in the box
 
 
 def test_a_model_from_a_recorded_cloud_gets_outward_normals_and_locates(scenes, tmp_path):

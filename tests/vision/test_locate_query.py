@@ -20,7 +20,8 @@ from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.__main__ import main as known_cli
 from services.core.frames import RGBD
 from services.vision.known.grasps import axis_grasps
-from services.vision.known.search import MIN_MASK_COVERAGE, touching_pairs
+from services.vision.known.pose import DEFAULT_ACCEPT
+from services.vision.known.search import touching_pairs
 from services.vision.segmentation import Instance, bbox_of
 from services.vision.known.sim_models import look_at, mesh_of_spec, pose_error, rgbd_of
 from services.vision.wiring import VisionConfig, build
@@ -146,10 +147,10 @@ def test_a_large_model_fitted_to_a_small_object_fails_the_coverage_test(scene):
     rgbd = [RGBD.from_message(f) for f in frames]
     mug = ObjectDatabase(root).locator("mug")
     on_mug = mug.locate(rgbd, mask=ids == 2)
-    assert mug.mask_coverage(rgbd[0], on_mug.T_cam_obj, ids == 2) > MIN_MASK_COVERAGE + 0.2
+    assert mug.mask_coverage(rgbd[0], on_mug.T_cam_obj, ids == 2) > DEFAULT_ACCEPT.min_mask_coverage + 0.2
     # The mug's model on the banana's crop: the crop lies on the model, but most of the model is elsewhere.
     on_banana = mug.locate(rgbd, mask=ids == 3)
-    assert mug.mask_coverage(rgbd[0], on_banana.T_cam_obj, ids == 3) < MIN_MASK_COVERAGE
+    assert mug.mask_coverage(rgbd[0], on_banana.T_cam_obj, ids == 3) < DEFAULT_ACCEPT.min_mask_coverage
 
 
 def test_touching_instances_are_offered_joined_too():

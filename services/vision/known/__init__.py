@@ -6,8 +6,8 @@ their 6-DoF pose from a burst of RGB-D frames by point-pair-feature matching, bu
 from services.vision.known.database import KnownObject, ObjectDatabase, StoredGrasp, default_root, parse_grasps
 from services.vision.known.model import (KnownObjectError, ObjectModel, model_from_cloud, model_from_mesh,
                                          read_cloud, read_mesh)
-from services.vision.known.pose import KnownObjectLocator, LocateResult
+from services.vision.known.pose import AcceptLimits, KnownObjectLocator, LocateResult
 
-__all__ = ["KnownObject", "KnownObjectError", "KnownObjectLocator", "LocateResult", "ObjectDatabase", "ObjectModel",
+__all__ = ["AcceptLimits", "KnownObject", "KnownObjectError", "KnownObjectLocator", "LocateResult", "ObjectDatabase", "ObjectModel",
            "StoredGrasp", "default_root", "model_from_cloud", "model_from_mesh", "parse_grasps", "read_cloud",
            "read_mesh"]

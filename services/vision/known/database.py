@@ -35,7 +35,7 @@ import open3d as o3d
 from services.common.files import read_json
 from services.core.gripper import GRIPPER
 from services.vision.known.model import MIN_MODEL_POINTS, KnownObjectError, ObjectModel
-from services.vision.known.pose import KnownObjectLocator
+from services.vision.known.pose import DEFAULT_ACCEPT, AcceptLimits, KnownObjectLocator
 
 FORMAT_VERSION = 1
 DB_ENV = "HITL_OBJECT_DB"
@@ -113,8 +113,9 @@ def parse_grasps(doc: Any, label: str) -> tuple[StoredGrasp, ...]:
 class ObjectDatabase:
     """The object folders under ``root`` (created on the first ``add``)."""
 
-    def __init__(self, root: str | Path | None = None):
+    def __init__(self, root: str | Path | None = None, *, accept: AcceptLimits = DEFAULT_ACCEPT):
         self.root = Path(root) if root is not None else default_root()
+        self.accept = accept                # what the locators suggest accepting
         self._locators: dict[str, KnownObjectLocator] = {}
 
     def names(self) -> list[str]:
@@ -187,7 +188,7 @@ class ObjectDatabase:
         """The trained pose estimator of ``name``, kept for the next call (training costs 0.1 to 3 s).
         An entry changed by another process is seen after ``ObjectDatabase`` is made anew."""
         if name not in self._locators:
-            self._locators[name] = KnownObjectLocator(self.get(name).model, name=name)
+            self._locators[name] = KnownObjectLocator(self.get(name).model, name=name, accept=self.accept)
         return self._locators[name]
 
 

@@ -148,25 +148,6 @@ LOOK_ALIKE_REFINED = 3
 """[choice] The best look-alike turns by their score before ICP (at the coarse ICP's reach) that are
 refined and scored again: a turn within 5 deg of the truth scores at the top; three cover ties."""
 
-# --- the accept/reject suggestion for the GUI -------------------------------------------------------
-ACCEPT_MIN_FITNESS = 0.9
-"""[choice] At least 90 % of the crop must be explained by the posed model. Measured on simulated
-bursts with mask crops (6 cluttered scenes x 6 objects): correct poses explained 0.958 to 1.0; a
-wrong object's model mostly 0.3 to 0.8. A crop from the bounding box alone holds the table too,
-which no model explains: its fitness is lower whatever the pose, so give the mask when there is one."""
-
-ACCEPT_MAX_RMSE_M = 0.003
-"""[choice] Inliers may stray 3 mm (RMS) at most: correct poses left 0.9 to 1.8 mm (the depth noise
-plus the model's sampling) in the same measurement."""
-
-ACCEPT_MAX_SEE_THROUGH = 0.05
-"""[choice] At most 5 % of the model's camera-facing points may have the camera see through them:
-correct poses lost at most 2.6 % (at the mask's edge) in the same measurement; a model larger than
-the object or slid along it loses more (a mug's model on a cup 12 to 36 %, a long box's on a
-remote 8 to 23 %). Blind spots, for the GUI's overlay and the user: a look-alike shape (a cup's
-model on a mug whose handle it leaves out; a mug's on a cup, 1.5 %) and a model sunk into the
-table (a box's bottom part hidden under the table top, 0 %)."""
-
 SEE_THROUGH_MARGIN_M = 0.01
 """[choice] The camera 'sees through' a model point when it measured more than 1 cm farther at that
 pixel: several times the depth noise, so noise alone never counts."""
@@ -213,12 +194,51 @@ class LocateResult:
         return self.votes / self.total_votes if self.total_votes else 0.0
 
 
+# --- the accept/reject suggestion for the GUI -------------------------------------------------------
+@dataclass(frozen=True)
+class AcceptLimits:
+    """When a located pose is suggested as accepted (the GUI shows the suggestion and its reason);
+    ``[locate]`` in the vision service's settings."""
+
+    min_fitness: float = 0.9
+    """[choice] At least 90 % of the crop must be explained by the posed model. Measured on simulated
+    bursts with mask crops (6 cluttered scenes x 6 objects): correct poses explained 0.958 to 1.0; a
+    wrong object's model mostly 0.3 to 0.8. A crop from the bounding box alone holds the table too,
+    which no model explains: its fitness is lower whatever the pose, so give the mask when there is one."""
+    max_rmse_m: float = 0.003
+    """[choice] Inliers may stray 3 mm (RMS) at most: correct poses left 0.9 to 1.8 mm (the depth noise
+    plus the model's sampling) in the same measurement."""
+    max_see_through: float = 0.05
+    """[choice] At most 5 % of the model's camera-facing points may have the camera see through them:
+    correct poses lost at most 2.6 % (at the mask's edge) in the same measurement; a model larger than
+    the object or slid along it loses more (a mug's model on a cup 12 to 36 %, a long box's on a remote
+    8 to 23 %). Blind spots, for the GUI's overlay and the user: a look-alike shape (a cup's model on a
+    mug whose handle it leaves out; a mug's on a cup, 1.5 %) and a model sunk into the table (a box's
+    bottom part hidden under the table top, 0 %)."""
+    min_mask_coverage: float = 0.6
+    """[choice] The least share of the posed model's visible surface that must fall on the instance's
+    mask when the instance was found by a search (services/vision/known/search.py): a large model
+    fitted to a small object explains every crop point (fitness 1) with a fraction of its surface,
+    the rest over the table or a neighbour."""
+
+    def __post_init__(self) -> None:
+        for name in ("min_fitness", "max_see_through", "min_mask_coverage"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be a share in [0, 1], got {getattr(self, name)}")
+        if not 0.0 < self.max_rmse_m <= 0.05:
+            raise ValueError(f"max_rmse_m must be in (0, 0.05] m, got {self.max_rmse_m}")
+
+
+DEFAULT_ACCEPT = AcceptLimits()
+
+
 class KnownObjectLocator:
     """Finds one known object's pose. Construction trains the PPF detector (keep one per object);
     ``name`` is only carried into results."""
 
-    def __init__(self, model: ObjectModel, *, name: str = "object"):
+    def __init__(self, model: ObjectModel, *, name: str = "object", accept: AcceptLimits = DEFAULT_ACCEPT):
         self.name = name
+        self.accept = accept
         self.model = model
         self.diameter_m = model.diameter_m
         t0 = time.perf_counter()
@@ -414,13 +434,14 @@ class KnownObjectLocator:
         timings["vote_and_refine_s"] = time.perf_counter() - t0
 
         reasons = []
-        if fitness < ACCEPT_MIN_FITNESS:
-            reasons.append(f"the model explains {fitness:.0%} of the crop (< {ACCEPT_MIN_FITNESS:.0%})")
-        if rmse > ACCEPT_MAX_RMSE_M:
-            reasons.append(f"inlier RMSE {rmse * 1e3:.1f} mm (> {ACCEPT_MAX_RMSE_M * 1e3:.1f} mm)")
-        if see_through > ACCEPT_MAX_SEE_THROUGH:
+        limits = self.accept
+        if fitness < limits.min_fitness:
+            reasons.append(f"the model explains {fitness:.0%} of the crop (< {limits.min_fitness:.0%})")
+        if rmse > limits.max_rmse_m:
+            reasons.append(f"inlier RMSE {rmse * 1e3:.1f} mm (> {limits.max_rmse_m * 1e3:.1f} mm)")
+        if see_through > limits.max_see_through:
             reasons.append(f"the camera sees through {see_through:.0%} of the model's visible surface "
-                           f"(> {ACCEPT_MAX_SEE_THROUGH:.0%})")
+                           f"(> {limits.max_see_through:.0%})")
         return LocateResult(
             name=self.name, T_cam_obj=T_cam0_obj, T_base_obj=T_ref_obj_final if in_base else None,
             fitness=fitness, inlier_rmse_m=rmse, see_through=see_through,

@@ -17,7 +17,7 @@ object (``hitl pick --object NAME``) and may point at it:
   mug, explains its crop as well, and the first-frame rank is the better guide.)
 
 A pose is accepted when the locator accepts it and the coverage is at least
-:data:`MIN_MASK_COVERAGE`: the locator's fitness only asks whether the crop lies on the model, not
+:attr:`AcceptLimits.min_mask_coverage`: the locator's fitness only asks whether the crop lies on the model, not
 whether the model is all there.
 
 The burst's camera is held still, so the first frame's mask crops every frame.
@@ -32,7 +32,7 @@ from scipy import ndimage
 
 from services.core.frames import RGBD
 from services.vision.known.model import KnownObjectError
-from services.vision.known.pose import KnownObjectLocator, LocateResult
+from services.vision.known.pose import DEFAULT_ACCEPT, KnownObjectLocator, LocateResult
 from services.vision.segmentation import Instance, bbox_of
 from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
 
@@ -42,10 +42,6 @@ from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
 MAX_EXTENT_REL = 1.3
 #: ... and be this small against it: an object half hidden by another still counts [choice].
 MIN_EXTENT_REL = 0.25
-#: The least share of the posed model's visible surface that must fall on the instance's mask: a
-#: large model fitted to a small object explains every crop point (fitness 1) with a fraction of
-#: its surface, the rest over the table or a neighbour [choice].
-MIN_MASK_COVERAGE = 0.6
 #: Pixels the mask is grown by before the coverage test (mask edges, model-to-sensor offsets) [choice].
 MASK_GROWTH_PX = 3
 #: Masks this close (pixels) touch: their union is a candidate too [choice: the mixed-pixel band at
@@ -66,10 +62,11 @@ class Search:
     reason: str = ""
     candidates: int = 0                   # instances that passed the size test
     coverage: float = 0.0                 # LocateResult pose's mask coverage (KnownObjectLocator.mask_coverage)
+    min_coverage: float = DEFAULT_ACCEPT.min_mask_coverage   # the locator's AcceptLimits.min_mask_coverage
 
     @property
     def accepted(self) -> bool:
-        return self.result is not None and self.result.accepted and self.coverage >= MIN_MASK_COVERAGE
+        return self.result is not None and self.result.accepted and self.coverage >= self.min_coverage
 
 
 def extent_m(points: np.ndarray) -> float:
@@ -148,10 +145,11 @@ def _located(locator: KnownObjectLocator, frames: Sequence[RGBD], inst: Instance
         return None
     coverage = locator.mask_coverage(frames[0], result.T_cam_obj, _grown(inst.mask))
     reasons = [result.reason] if result.reason else []
-    if coverage < MIN_MASK_COVERAGE:
+    least = locator.accept.min_mask_coverage
+    if coverage < least:
         reasons.append(f"only {coverage:.0%} of the model's visible surface falls on the object's mask "
-                       f"(< {MIN_MASK_COVERAGE:.0%}): it is not this object, or not all of it is seen")
-    return Search(result, inst, "; ".join(reasons), candidates, coverage)
+                       f"(< {least:.0%}): it is not this object, or not all of it is seen")
+    return Search(result, inst, "; ".join(reasons), candidates, coverage, least)
 
 
 def _quality(search: Search) -> float:
