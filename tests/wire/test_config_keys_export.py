@@ -4,13 +4,15 @@ from __future__ import annotations
 import argparse
 import json
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from pydantic import Field
 
 from schemas import export, keys
 from services.common.config import (DEFAULT_ROUTER_ENDPOINT, ConfigError, ServiceConfig, add_settings_flags,
-                                    add_zenoh_flags, load_settings, zenoh_config)
+                                    add_zenoh_flags, load_settings, settings_json, zenoh_config)
 from tests.conftest import REPO
 
 
@@ -40,6 +42,47 @@ def test_unreadable_settings_files(tmp_path: Path):
     bad.write_text("{nope")
     with pytest.raises(ConfigError, match="does not parse"):
         load_settings(ServiceConfig, bad)
+
+
+@dataclass(frozen=True)
+class _Group:
+    """A parameter group as the algorithm modules write them."""
+
+    limit_m: float = 0.1
+    steps: int = 3
+    pair: tuple[float, float] = (0.0, 1.0)
+
+    def __post_init__(self) -> None:
+        if not self.limit_m > 0:
+            raise ValueError(f"limit_m must be > 0, got {self.limit_m}")
+
+
+class _Config(ServiceConfig):
+    group: _Group = Field(default_factory=_Group)
+
+
+def test_nested_groups_from_a_file_and_overrides(tmp_path: Path):
+    file = tmp_path / "s.toml"
+    file.write_text("[group]\nlimit_m = 0.2\npair = [0.5, 2.0]\n")
+    config = load_settings(_Config, file, ["group.steps=5"])
+    assert config.group == _Group(limit_m=0.2, steps=5, pair=(0.5, 2.0))
+    # what --check-settings prints is read back as it was
+    again = tmp_path / "again.json"
+    again.write_text(settings_json(config))
+    assert load_settings(_Config, again) == config
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["group.limit_m=-1"], "group: limit_m must be > 0, got -1.0"),
+    (["group.limti_m=1"], "group.limti_m: unknown setting"),
+    (["group.steps=many"], "group.steps: Input should be a valid integer"),
+    (["group.limit_m=NaN"], "group.limit_m: Input should be a finite number"),
+    (["group=3"], "group:"),
+])
+def test_a_bad_value_in_a_group_names_the_group_and_the_field(overrides, message):
+    with pytest.raises(ConfigError) as err:
+        load_settings(_Config, None, overrides)
+    assert message in str(err.value)
 
 
 def parse(*argv: str) -> argparse.Namespace:
