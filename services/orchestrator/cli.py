@@ -9,10 +9,12 @@
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
 
-This module is the CLI only: the demo launcher (``demo.py``) and the orchestrator service
-(``wiring.py``) are separate modules that never import it. Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
+Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
 (default: a client of the router on this machine). Exit codes: 0 done, 1 the service answered an
 error, 2 bad usage or input, 3 nobody serves the key, 4 no answer in time.
+
+This module is the CLI only: the demo launcher (``demo.py``) and the orchestrator service
+(``wiring.py``) are separate modules that never import it (tests/orchestrator/test_module_graph.py).
 """
 from __future__ import annotations
 

@@ -7,8 +7,6 @@ import subprocess
 import sys
 import tomllib
 
-import pytest
-
 from services.orchestrator.system import load_system
 from tests.conftest import REPO
 

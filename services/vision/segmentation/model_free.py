@@ -22,7 +22,7 @@ cuts + colour watershed + GrabCut.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import cv2
 import numpy as np
@@ -78,6 +78,15 @@ class ModelFreeConfig:
     grabcut_margin_px: int = 15
     """Context around each mask's box that GrabCut's colour models see."""
     merge: MergeRules = field(default_factory=MergeRules)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name != "merge" and not value >= 0:  # grabcut_iterations may be 0: no refinement
+                raise ValueError(f"{f.name} must be >= 0, got {value}")
+        for name in ("colour_smooth_sigma_px", "support_colour_window_m", "support_colour_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
