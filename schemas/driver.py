@@ -12,7 +12,7 @@ from pydantic import Field
 
 from schemas.base import Message, Struct, tuple_from_list
 from schemas.geometry import Pose
-from schemas.sensing import RGBDFrame
+from schemas.sensing import FrameId, RGBDFrame
 
 #: Most frames one capture may return: one second at 30 fps (the vision voting uses 5).
 MAX_BURST_FRAMES = 30
@@ -29,9 +29,18 @@ class CaptureRequest(Message):
     n_frames: int = Field(1, ge=1, le=MAX_BURST_FRAMES)
 
 
+class FramesRequest(Message):
+    """Frames by id, from a ring of recent frames (the camera driver's, or the vision service's)."""
+
+    schema_name = "hitl.FramesRequest"
+    schema_version = 1
+
+    frame_ids: list[FrameId] = Field(min_length=1, max_length=MAX_BURST_FRAMES)
+
+
 class RGBDBurst(Message):
     schema_name = "hitl.RGBDBurst"
-    schema_version = 1
+    schema_version = 2   # 2: frames carry their frame_id
 
     frames: list[RGBDFrame] = Field(min_length=1, max_length=MAX_BURST_FRAMES)
     """Consecutive frames, oldest first."""

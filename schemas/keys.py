@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Generic, TypeVar
 
 from schemas.base import Message
-from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, RGBDBurst
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, FramesRequest, RGBDBurst
 from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
                                   WorkflowEvent)
 from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
@@ -111,12 +111,19 @@ def camera_capture(camera: str = HAND_CAMERA) -> QuerySpec[CaptureRequest, RGBDB
                      "a burst of consecutive frames (for the 5-frame voting of sec. 4.2)")
 
 
+def camera_frames_by_id(camera: str = HAND_CAMERA) -> QuerySpec[FramesRequest, RGBDBurst]:
+    return QuerySpec("camera", f"{check_chunk(camera, 'camera name')}/frames", FramesRequest, RGBDBurst,
+                     "frames of recent captures by id, from the driver's ring (not_found once they left it)")
+
+
 QUALITY = QuerySpec("refine", "quality", QualityRequest, QualityReply,
                     "score planar grasp poses on an object silhouette (ch. 3)")
 VISION_SEGMENT = QuerySpec("vision", "segment", SegmentRequest, SegmentReply,
                            "the object at a pixel: voted mask, name and votes over a burst (sec. 4.2)")
 VISION_SCENE = QuerySpec("vision", "scene", SceneRequest, SceneReply,
                          "fuse views into object and scene clouds in the base frame (sec. 4.3)")
+VISION_FRAMES = QuerySpec("vision", "frames", FramesRequest, RGBDBurst,
+                          "frames by id from the vision service's ring, fetched from the camera once (for detect)")
 VISION_LOCATE = QuerySpec("vision", "locate", LocateRequest, LocateReply,
                           "a named known object's pose, fitness and stored grasps by point-pair features (sec. 4.3)")
 DETECT_GRASPS = QuerySpec("detect", "grasps", DetectRequest, DetectReply,
@@ -147,8 +154,8 @@ SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTr
 
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
-    VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, DETECT_GRASPS, QUALITY, REFINE_GRASP,
-    ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
+    VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, VISION_FRAMES, DETECT_GRASPS, QUALITY, REFINE_GRASP,
+    ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), camera_frames_by_id(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
 TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP, MOTION_ASSIST_STATE, ORCHESTRATOR_EVENTS)

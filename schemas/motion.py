@@ -82,7 +82,7 @@ class AssistRequest(Message):
     """Start the assisted velocity control (path b2 of Fig. 7.1) on the point the user selected."""
 
     schema_name = "hitl.AssistRequest"
-    schema_version = 1
+    schema_version = 2   # 2: the frame carries its frame_id
 
     frame: RGBDFrame
     """The image the user selected in (its depth de-projects the pixel)."""

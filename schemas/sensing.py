@@ -1,6 +1,8 @@
 """What cameras produce: intrinsics, RGB-D frames, point clouds."""
 from __future__ import annotations
 
+from typing import Annotated
+
 import numpy as np
 from pydantic import Field, model_validator
 
@@ -10,6 +12,11 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, Pose
 
 #: Largest image side accepted (pixels); a 4K sensor fits, a corrupt header does not.
 MAX_IMAGE_SIDE_PX = 8192
+
+#: A frame id: key-like chunks joined by '/', e.g. ``hand/3f9a2c1d/000042`` (camera, driver run,
+#: counter). It names one frame's pixels for as long as the ring that holds it keeps them.
+FRAME_ID_PATTERN = r"^[A-Za-z0-9_\-]{1,64}(/[A-Za-z0-9_\-]{1,64}){0,3}$"
+FrameId = Annotated[str, Field(pattern=FRAME_ID_PATTERN, max_length=200)]
 
 
 class Intrinsics(Struct):
@@ -31,8 +38,11 @@ class RGBDFrame(Message):
     """One registered colour + depth image with its intrinsics and where the camera was."""
 
     schema_name = "hitl.RGBDFrame"
-    schema_version = 1
+    schema_version = 2   # 2: frame_id
 
+    frame_id: FrameId
+    """Unique per frame, assigned by the camera driver; later requests may name the frame by it
+    instead of carrying its pixels (see ``FrameOrId``)."""
     camera: str = Field(min_length=1, max_length=64)
     """Which camera, e.g. ``hand``."""
     stamp_s: float = Field(ge=0)
@@ -57,6 +67,11 @@ class RGBDFrame(Message):
             raise ValueError(f"T_base_cam must go from {FRAME_BASE!r} to {FRAME_CAMERA!r}, got "
                              f"{self.T_base_cam.parent!r} -> {self.T_base_cam.child!r}")
         return self
+
+
+#: A request's frame: the frame itself, or the id of one the camera (or the vision service) holds
+#: in its ring of recent frames. An unknown or expired id is answered ``not_found``.
+FrameOrId = RGBDFrame | FrameId
 
 
 class PointCloud(Message):

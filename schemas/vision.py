@@ -8,7 +8,7 @@ from schemas.arrays import Array
 from schemas.base import Message, Vector3
 from schemas.geometry import Pose
 from schemas.grasp import Grasp
-from schemas.sensing import PointCloud, RGBDFrame
+from schemas.sensing import FrameId, FrameOrId, PointCloud
 
 #: Frames of the batch input voted over (sec. 4.2).
 VOTING_FRAMES = 5
@@ -21,12 +21,13 @@ class SegmentRequest(Message):
     """Segment the object at the user's pixel, voted over a burst (sec. 4.2)."""
 
     schema_name = "hitl.SegmentRequest"
-    schema_version = 1
+    schema_version = 2   # 2: frames may be given by id
 
     pixel_uv: PixelUV = Field(strict=False)
     """(u = column, v = row) the user selected, in the frames' image."""
-    frames: list[RGBDFrame] = Field(default_factory=list, max_length=MAX_FRAMES)
-    """The burst; empty: the vision service captures ``n_frames`` from the hand camera itself."""
+    frames: list[FrameOrId] = Field(default_factory=list, max_length=MAX_FRAMES)
+    """The burst, each frame itself or its id; empty: the vision service captures ``n_frames`` from
+    the hand camera itself."""
     n_frames: int = Field(VOTING_FRAMES, ge=1, le=MAX_FRAMES)
     graspable: list[str] | None = None
     """Class names that may be grasped; None: the service's configured list."""
@@ -34,7 +35,7 @@ class SegmentRequest(Message):
 
 class SegmentReply(Message):
     schema_name = "hitl.SegmentReply"
-    schema_version = 1
+    schema_version = 2   # 2: the frame's id instead of the frame
 
     found: bool
     """A graspable object was found near the pixel (False: path b2 of Fig. 7.1)."""
@@ -46,17 +47,18 @@ class SegmentReply(Message):
     """(H, W) the object's voted mask in ``frame``."""
     bbox_px: tuple[int, int, int, int] | None = Field(None, strict=False)
     """(x0, y0, x1, y1) of the mask."""
-    frame: RGBDFrame | None = None
-    """The frame the mask belongs to (the silhouette's camera)."""
+    frame_id: FrameId | None = None
+    """The frame the mask belongs to (the silhouette's camera): the caller has it, or asks for it by id."""
 
 
 class SceneRequest(Message):
     """Fuse hand-camera views into object and scene clouds in the base frame (sec. 4.3)."""
 
     schema_name = "hitl.SceneRequest"
-    schema_version = 1
+    schema_version = 2   # 2: views may be given by id
 
-    views: list[RGBDFrame] = Field(min_length=1, max_length=4)
+    views: list[FrameOrId] = Field(min_length=1, max_length=4)
+    """Each view itself or its id."""
     pixel_uv: PixelUV = Field(strict=False)
     """The selected pixel in ``views[0]``: the crop is centred on its 3-D point."""
     mask: Array(np.bool_, (None, None)) | None = None
@@ -79,12 +81,13 @@ class LocateRequest(Message):
     """Find a known object's pose by point-pair features, voted over a burst (sec. 4.3)."""
 
     schema_name = "hitl.LocateRequest"
-    schema_version = 1
+    schema_version = 2   # 2: frames may be given by id
 
     name: str = Field(min_length=1, max_length=64)
     """The object's name in the vision service's object database."""
-    frames: list[RGBDFrame] = Field(default_factory=list, max_length=MAX_FRAMES)
-    """The burst (the camera held still); empty: the vision service captures a burst itself."""
+    frames: list[FrameOrId] = Field(default_factory=list, max_length=MAX_FRAMES)
+    """The burst (the camera held still), each frame itself or its id; empty: the vision service
+    captures a burst itself."""
     pixel_uv: PixelUV | None = Field(None, strict=False)
     """Where the user pointed in ``frames[0]``, to pick among several instances; None: the service
     tries the segmented instances of the right size and keeps the one the model explains best."""
@@ -130,9 +133,10 @@ class DetectRequest(Message):
     """Initial grasps near the selected point (sec. 5.1), filtered and categorized (sec. 5.2)."""
 
     schema_name = "hitl.DetectRequest"
-    schema_version = 1
+    schema_version = 2   # 2: the frame may be given by id
 
-    frame: RGBDFrame
+    frame: FrameOrId
+    """The frame itself or its id (the detect service asks the vision service's ring for it)."""
     pixel_uv: PixelUV = Field(strict=False)
     scene: PointCloud | None = None
     """A fused scene cloud in B for collision checks; None: the frame's own points."""

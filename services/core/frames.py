@@ -6,7 +6,8 @@ numpy arrays; they know nothing of Zenoh or msgpack.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import uuid
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -29,6 +30,8 @@ class RGBD:
     T_base_cam: np.ndarray | None  # (4, 4) or None
     stamp_s: float = 0.0
     camera: str = "hand"
+    frame_id: str = field(default_factory=lambda: new_frame_id("local"))
+    """Names this frame's pixels (caches key on it); a camera driver assigns ``<camera>/<run>/<n>``."""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -59,11 +62,17 @@ class RGBD:
     @classmethod
     def from_message(cls, frame: RGBDFrame) -> "RGBD":
         return cls(color_rgb=frame.color_rgb, depth_m=frame.depth_m, intrinsics=frame.intrinsics,
-                   T_base_cam=frame.T_base_cam.matrix(), stamp_s=frame.stamp_s, camera=frame.camera)
+                   T_base_cam=frame.T_base_cam.matrix(), stamp_s=frame.stamp_s, camera=frame.camera,
+                   frame_id=frame.frame_id)
 
     def to_message(self) -> RGBDFrame:
         if self.T_base_cam is None:
             raise ValueError("a frame on the wire carries its camera pose; this one has none")
-        return RGBDFrame(camera=self.camera, stamp_s=self.stamp_s, intrinsics=self.intrinsics,
+        return RGBDFrame(frame_id=self.frame_id, camera=self.camera, stamp_s=self.stamp_s, intrinsics=self.intrinsics,
                          color_rgb=self.color_rgb, depth_m=self.depth_m,
                          T_base_cam=Pose.from_matrix(self.T_base_cam, FRAME_BASE, FRAME_CAMERA))
+
+
+def new_frame_id(prefix: str) -> str:
+    """A frame id no other frame has: ``<prefix>/<random run id>`` (drivers append a counter)."""
+    return f"{prefix}/{uuid.uuid4().hex[:16]}"

@@ -1,5 +1,10 @@
-"""The detect service's query: ``detect/grasps`` (chapter 5)."""
+"""The detect service's query: ``detect/grasps`` (chapter 5).
+
+A frame given by id comes from the vision service's ring (``vision/frames``, on the same machine),
+which fetches it from the camera once for both services (``services/common/frames.py``)."""
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -8,6 +13,7 @@ from schemas.errors import BadRequest
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import MAX_OPENING_M, Grasp
 from schemas.vision import DetectReply, DetectRequest
+from services.common.frames import FrameRing, FrameRingSettings, FrameSource, fetch_over
 from services.common.service import Service
 from services.detect.antipodal import AntipodalDetector
 from services.detect.detector import DetectInputError
@@ -16,9 +22,15 @@ from services.core.frames import RGBD
 
 DETECTOR = AntipodalDetector()
 
+#: [choice] One task asks for one frame (view 0); two allow a retry without a second fetch.
+FRAME_RING = FrameRingSettings(capacity=2)
 
-def grasps(request: DetectRequest) -> DetectReply:
-    frame = RGBD.from_message(request.frame)
+#: Longest the detect service waits for a frame from the vision service's ring (s).
+FRAME_FETCH_TIMEOUT_S = 10.0
+
+
+def grasps(request: DetectRequest, frames: FrameSource) -> DetectReply:
+    frame = RGBD.from_message(frames.resolve([request.frame])[0])
     scene_cam = None
     if request.scene is not None:
         if request.scene.frame != FRAME_BASE:
@@ -40,4 +52,5 @@ def grasps(request: DetectRequest) -> DetectReply:
 
 
 def build(service: Service) -> None:
-    service.query(keys.DETECT_GRASPS, grasps)
+    frames = FrameSource(FrameRing(FRAME_RING), fetch_over(service, lambda _: keys.VISION_FRAMES, FRAME_FETCH_TIMEOUT_S))
+    service.query(keys.DETECT_GRASPS, functools.partial(grasps, frames=frames))

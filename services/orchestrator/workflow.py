@@ -10,6 +10,10 @@
 Locate, detect and segment need only view 0's burst: they run while the arm travels to view
 pose 1 (the "first look"), so that after the scan only fusion and refinement remain.
 
+Frames cross to the GPU box once: the workflow captures them here (the camera is on this
+machine) and names them by id in every request to vision and detect; those fetch each frame they
+need from the camera's ring once (``services/common/frames.py``, README "The wire").
+
 Every stage publishes ``started`` and ``done``/``failed`` events with its duration on
 ``orchestrator/events``; the GUI draws what they carry (mask, model, grasps, collision boxes). A
 cancel, a veto, or a service that dies mid-stage ends the stage at once and leaves the arm stopped.
@@ -220,14 +224,14 @@ class Workflow:
     def _first_look(self, task: Task, burst: list[RGBDFrame], pixel) -> FirstLook:
         """Detect at the pixel of view 0 (sec. 5.1); no grasp: segment the burst (sec. 4.2)."""
         with self._stage(task, Stage.DETECT) as shown:
-            detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=burst[0], pixel_uv=pixel),
+            detected = self._call(task, keys.DETECT_GRASPS, DetectRequest(frame=burst[0].frame_id, pixel_uv=pixel),
                                   self.timeouts.detect_s)
             shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
         if detected.grasps:
             self._prepare(task, burst[0], pixel)
             return FirstLook(detected.grasps[0])
         with self._stage(task, Stage.SEGMENT) as shown:
-            seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=burst),
+            seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=ids(burst)),
                                            self.timeouts.segment_s)
             task.name = seg.name
             shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
@@ -241,7 +245,8 @@ class Workflow:
         stage, which reports it."""
         with self._stage(task, Stage.PREPARE) as shown:
             try:
-                self._call(task, keys.VISION_SCENE, SceneRequest(views=[frame0], pixel_uv=pixel), self.timeouts.fuse_s)
+                self._call(task, keys.VISION_SCENE, SceneRequest(views=[frame0.frame_id], pixel_uv=pixel),
+                           self.timeouts.fuse_s)
                 shown["message"] = "view 0's cloud is ready for fusion"
             except (BadRequest, NotFound) as exc:
                 shown["message"] = f"view 0 alone: {exc}"
@@ -260,13 +265,14 @@ class Workflow:
             task.path = "b1"
         with self._stage(task, Stage.FUSE) as shown:
             scene = self._call(task, keys.VISION_SCENE,
-                               SceneRequest(views=views, pixel_uv=pixel, mask=None if seg is None else seg.mask),
+                               SceneRequest(views=ids(views), pixel_uv=pixel, mask=None if seg is None else seg.mask),
                                self.timeouts.fuse_s)
             shown["message"] = f"object {len(scene.object.points_m)} points, scene {len(scene.scene.points_m)}"
         silhouette = None
-        if seg is not None and seg.mask is not None and seg.frame is not None:
-            silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seg.frame.intrinsics,
-                                    T_base_cam=seg.frame.T_base_cam)
+        seen_in = next((f for f in burst if seg is not None and f.frame_id == seg.frame_id), None)
+        if seg is not None and seg.mask is not None and seen_in is not None:
+            silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seen_in.intrinsics,
+                                    T_base_cam=seen_in.T_base_cam)
         return self._refine_confirm_execute(task, frame0, pixel, RefineRequest(
             grasp=seen.initial, object=scene.object, scene=scene.scene, silhouette=silhouette))
 
@@ -274,7 +280,7 @@ class Workflow:
         name, pixel = task.request.object_name, task.request.pixel_uv
         task.path, task.name = "known", name
         with self._stage(task, Stage.LOCATE) as shown:
-            located: LocateReply = self._call(task, keys.VISION_LOCATE, LocateRequest(name=name, frames=burst, pixel_uv=pixel),
+            located: LocateReply = self._call(task, keys.VISION_LOCATE, LocateRequest(name=name, frames=ids(burst), pixel_uv=pixel),
                                               self.timeouts.locate_s)
             verdict = "accepted" if located.accepted else f"rejected: {located.reason}"
             shown.update(mask=located.mask, model=located.model,
@@ -298,7 +304,7 @@ class Workflow:
             raise BadRequest("the vision service located the object without the camera's pose in the base frame")
         pixel = known_pixel(located, burst[0])        # the crop centre on the object, as prepared
         with self._stage(task, Stage.FUSE) as shown:
-            scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=views, pixel_uv=pixel, mask=located.mask),
+            scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=ids(views), pixel_uv=pixel, mask=located.mask),
                                self.timeouts.fuse_s)
             shown["message"] = f"scene {len(scene.scene.points_m)} points"
         grasp = min(located.grasps, key=approach_rise, default=None)
@@ -376,6 +382,11 @@ class Workflow:
         task.cancel.set()
         self._stop_arm()
         return task.task_id
+
+
+def ids(frames: list[RGBDFrame]) -> list[str]:
+    """What a request to vision or detect carries instead of the frames."""
+    return [f.frame_id for f in frames]
 
 
 def known_pixel(located: LocateReply, frame0: RGBDFrame) -> tuple[float, float]:

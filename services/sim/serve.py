@@ -2,8 +2,10 @@
 
 One process, three services, the keys a real robot's drivers would offer (``schemas/keys.py``):
 
-* ``camera``: frames published on ``camera/hand/rgbd`` (``camera_fps``, 0 = off) and bursts on
-  the ``camera/hand/capture`` query;
+* ``camera``: frames published on ``camera/hand/rgbd`` (``camera_fps``, 0 = off), bursts on
+  the ``camera/hand/capture`` query, and the captured frames again by id on ``camera/hand/frames``
+  (a ring of the last ``frame_ring.capacity``), so that later requests name a frame instead of
+  carrying it;
 * ``arm``: ``arm/state`` published at ``state_hz``, ``arm/command`` (move to a pose, velocity with
   a deadman, gripper, stop); bad commands get a typed ``unsafe`` error and nothing moves;
 * ``sim``: ``sim/reset`` to a seeded scene and ``sim/ground_truth`` for evaluation.
@@ -17,6 +19,7 @@ themselves when their deadman runs out.
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
 import queue
 import threading
@@ -35,10 +38,12 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
 from schemas.sensing import Intrinsics, RGBDFrame
 from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 from services.common.config import ServiceConfig, add_settings_flags, add_zenoh_flags
+from services.common.frames import FrameRing, FrameRingSettings
 from services.common.main import settings_from_args
 from services.common.service import Service, stop_on_signals
 from services.common.watch import ServiceWatch
 from services.sim import world as sim_world
+from services.core.frames import new_frame_id
 from services.sim.camera import Frame
 from services.sim.objects import load_object_config
 
@@ -62,6 +67,8 @@ class SimConfig(ServiceConfig):
     """Services whose disappearance stops the arm: whoever commands it."""
     objects_config: Path | None = None
     """TOML file of user mesh objects (see services/sim/objects.py)."""
+    frame_ring: FrameRingSettings = FrameRingSettings(capacity=32)
+    """Captured frames kept for ``camera/hand/frames`` [choice: 32 > the largest burst, 30 frames]."""
 
 
 def intrinsics_message(frame: Frame) -> Intrinsics:
@@ -69,8 +76,8 @@ def intrinsics_message(frame: Frame) -> Intrinsics:
     return Intrinsics(width_px=k.width_px, height_px=k.height_px, fx_px=k.fx_px, fy_px=k.fy_px, cx_px=k.cx_px, cy_px=k.cy_px)
 
 
-def frame_message(frame: Frame) -> RGBDFrame:
-    return RGBDFrame(camera=frame.camera, stamp_s=frame.stamp_s, intrinsics=intrinsics_message(frame),
+def frame_message(frame: Frame, frame_id: str) -> RGBDFrame:
+    return RGBDFrame(frame_id=frame_id, camera=frame.camera, stamp_s=frame.stamp_s, intrinsics=intrinsics_message(frame),
                      color_rgb=frame.color_rgb, depth_m=frame.depth_m,
                      T_base_cam=Pose.from_matrix(frame.T_base_cam, FRAME_BASE, FRAME_CAMERA))
 
@@ -96,9 +103,13 @@ class SimDriver:
         self._jobs: queue.Queue[tuple[Callable[[], object], Future]] = queue.Queue()
         self._wake = threading.Event()
         self.camera = self.arm = None  # the publishers, set by attach()
+        self.ring = FrameRing(config.frame_ring)
+        self._frame_run = new_frame_id(keys.HAND_CAMERA)  # ids of this run: <camera>/<run>/<counter>
+        self._frame_count = itertools.count()
 
     def attach(self, camera: Service, arm: Service, sim: Service) -> None:
         camera.query(keys.camera_capture(), self.capture)
+        camera.query(keys.camera_frames_by_id(), self.ring.answer)
         arm.query(keys.ARM_COMMAND, self.command)
         sim.query(keys.SIM_RESET, self.reset)
         sim.query(keys.SIM_GROUND_TRUTH, self.ground_truth)
@@ -120,7 +131,7 @@ class SimDriver:
             last = now
             self.arm.put(state_message(self.world.arm_state()))
             if frame_period and now >= next_frame:
-                self.camera.put(frame_message(self.world.capture(1)[0]))
+                self.camera.put(self._message(self.world.capture(1)[0]))
                 next_frame = now + frame_period
             # Sleep until the next state tick, or until a job arrives.
             self._wake.wait(max(0.0, state_period - (time.monotonic() - now)))
@@ -160,8 +171,12 @@ class SimDriver:
 
     # -- handlers -------------------------------------------------------------------------------
     def capture(self, request: CaptureRequest) -> RGBDBurst:
-        frames = self.in_world(lambda: self.world.capture(request.n_frames))
-        return RGBDBurst(frames=[frame_message(f) for f in frames])
+        frames = [self._message(f) for f in self.in_world(lambda: self.world.capture(request.n_frames))]
+        self.ring.put(frames)
+        return RGBDBurst(frames=frames)
+
+    def _message(self, frame: Frame) -> RGBDFrame:
+        return frame_message(frame, f"{self._frame_run}/{next(self._frame_count):06d}")
 
     def command(self, request: ArmCommand) -> ArmCommandReply:
         cmd = request.command

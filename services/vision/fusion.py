@@ -27,7 +27,6 @@ points. Bad input raises :class:`FusionError`.
 """
 from __future__ import annotations
 
-import hashlib
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -93,9 +92,10 @@ MIN_VIEW_POINTS = 100
 
 
 class ViewCache:
-    """The last few views' processed crops (step 3 above), keyed by the frame's content, the crop
+    """The last few views' processed crops (step 3 above), keyed by the frame's id, the crop
     centre, radius and voxel: a view prepared while the arm moves on (``vision/scene`` with view 0
-    alone) is not processed again when both views are fused. Entries are copied in and out."""
+    alone) is not processed again when both views are fused. Entries are copied in and out. A frame
+    id names one frame's pixels and camera pose (``services/core/frames.py``), so no hashing."""
 
     def __init__(self, size: int = 4):
         self.size = size
@@ -105,10 +105,7 @@ class ViewCache:
 
     @staticmethod
     def key(frame: RGBD, center: np.ndarray, radius: float, voxel_m: float) -> tuple:
-        digest = hashlib.blake2b(digest_size=16)
-        for part in (frame.depth_m, frame.color_rgb, np.asarray(frame.T_base_cam, dtype=np.float64)):
-            digest.update(np.ascontiguousarray(part).tobytes())
-        return digest.hexdigest(), tuple(np.round(center, 6)), float(radius), float(voxel_m)
+        return frame.frame_id, tuple(np.round(center, 6)), float(radius), float(voxel_m)
 
     def view(self, frame: RGBD, center: np.ndarray, radius: float, voxel_m: float, index: int) -> o3d.geometry.PointCloud:
         key = self.key(frame, center, radius, voxel_m)

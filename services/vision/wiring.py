@@ -1,8 +1,11 @@
 """The vision service's queries: ``vision/segment`` (sec. 4.2), ``vision/scene`` (two-view fusion,
-sec. 4.3) and ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3)."""
+sec. 4.3), ``vision/locate`` (a known object's pose and stored grasps, sec. 4.3) and
+``vision/frames`` (its ring of recent frames, for the detect service beside it).
+
+Requests name frames by themselves or by id; the ids the ring lacks are fetched from the camera
+once (``services/common/frames.py``)."""
 from __future__ import annotations
 
-import functools
 import time
 from pathlib import Path
 
@@ -15,11 +18,12 @@ from schemas.driver import CaptureRequest, RGBDBurst
 from schemas.errors import BadRequest, NotFound
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
-from schemas.sensing import PointCloud, RGBDFrame
+from schemas.sensing import FrameOrId, PointCloud, RGBDFrame
 from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, SceneReply, SceneRequest, SegmentReply,
                             SegmentRequest)
 from services.common.client import call
 from services.common.config import ServiceConfig
+from services.common.frames import FrameRing, FrameRingSettings, FrameSource, camera_of, fetch_over
 from services.common.service import Service
 from services.core.frames import RGBD
 from services.vision.fusion import FusionError, ViewCache, fuse_views
@@ -53,8 +57,8 @@ def selected_point(frame: RGBD, pixel_uv: tuple[float, float]) -> np.ndarray:
     return frame.T_base_cam[:3, :3] @ p_cam + frame.T_base_cam[:3, 3]
 
 
-def scene(request: SceneRequest, cache: ViewCache | None = None) -> SceneReply:
-    frames = [RGBD.from_message(f) for f in request.views]
+def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = None) -> SceneReply:
+    """``request.views`` resolved to ``frames``."""
     if request.mask is not None and request.mask.shape != frames[0].shape:
         raise BadRequest(f"mask shape {request.mask.shape} differs from the image's {frames[0].shape}", field="mask")
     point = selected_point(frames[0], request.pixel_uv)
@@ -79,6 +83,8 @@ class VisionConfig(ServiceConfig):
     """The segmentation backend (services/vision/segmentation)."""
     object_db: Path | None = None
     """The known-object database folder; None: ``$HITL_OBJECT_DB``, else ``~/.local/share/hitl/objects``."""
+    frame_ring: FrameRingSettings = FrameRingSettings()
+    """Recent frames kept by id (those the requests carried or named)."""
 
 
 class Vision:
@@ -87,15 +93,25 @@ class Vision:
         self.config = config
         self.segmenter = make_segmenter(config.segmenter)
         self.objects = ObjectDatabase(config.object_db)
-        service.query(keys.VISION_SEGMENT, self.segment)
+        self.frames = FrameSource(FrameRing(config.frame_ring), fetch_over(service, camera_of, CAPTURE_TIMEOUT_S))
         self.views = ViewCache()
-        service.query(keys.VISION_SCENE, functools.partial(scene, cache=self.views))
+        service.query(keys.VISION_SEGMENT, self.segment)
+        service.query(keys.VISION_SCENE, self.scene)
         service.query(keys.VISION_LOCATE, self.locate)
+        service.query(keys.VISION_FRAMES, self.frames.answer)
 
-    def _burst(self, given: list[RGBDFrame], n_frames: int) -> list[RGBDFrame]:
-        """The request's frames, or a burst the service captures from the hand camera."""
-        return given or call(self.service.session, keys.camera_capture().key(self.config.robot),
-                             CaptureRequest(n_frames=n_frames), RGBDBurst, CAPTURE_TIMEOUT_S).frames
+    def _burst(self, given: list[FrameOrId], n_frames: int) -> list[RGBDFrame]:
+        """The request's frames (by id from the ring, or from the camera once), or a burst the service
+        captures from the hand camera itself."""
+        if given:
+            return self.frames.resolve(given)
+        burst = call(self.service.session, keys.camera_capture().key(self.config.robot),
+                     CaptureRequest(n_frames=n_frames), RGBDBurst, CAPTURE_TIMEOUT_S).frames
+        self.frames.ring.put(burst)
+        return burst
+
+    def scene(self, request: SceneRequest) -> SceneReply:
+        return scene(request, [RGBD.from_message(f) for f in self.frames.resolve(request.views)], self.views)
 
     def segment(self, request: SegmentRequest) -> SegmentReply:
         messages = self._burst(request.frames, request.n_frames)
@@ -104,10 +120,10 @@ class Vision:
         u, v = request.pixel_uv
         graspable = request.graspable if request.graspable is not None else self.config.graspable
         result = select_and_vote([self.segmenter.segment(f) for f in frames], (u, v), graspable)
-        frame = messages[result.frame_index] if result.frame_index is not None else None
+        frame_id = messages[result.frame_index].frame_id if result.frame_index is not None else None
         return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,
                             mask=result.mask, bbox_px=None if result.instance is None else result.instance.bbox_px,
-                            frame=frame)
+                            frame_id=frame_id)
 
     def locate(self, request: LocateRequest) -> LocateReply:
         start = time.perf_counter()

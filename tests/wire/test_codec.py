@@ -15,7 +15,7 @@ from schemas.errors import DecodeError, ErrorCode, ErrorReply
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, PoseStamped
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
-from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
+from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, FramesRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
 from schemas.motion import AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
 from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
                                   WorkflowEvent)
@@ -34,8 +34,11 @@ def pose(parent=FRAME_BASE, child=FRAME_GRIPPER) -> Pose:
     return Pose(parent=parent, child=child, position_m=tuple(RNG.normal(size=3)), orientation_xyzw=tuple(q / np.linalg.norm(q)))
 
 
+FRAME_COUNT = iter(range(10**6))
+
+
 def frame(h=48, w=64) -> RGBDFrame:
-    return RGBDFrame(camera="hand", stamp_s=12.5,
+    return RGBDFrame(frame_id=f"hand/test/{next(FRAME_COUNT):06d}", camera="hand", stamp_s=12.5,
                      intrinsics=Intrinsics(width_px=w, height_px=h, fx_px=60.0, fy_px=60.0, cx_px=w / 2, cy_px=h / 2),
                      color_rgb=RNG.integers(0, 255, (h, w, 3), dtype=np.uint8),
                      depth_m=RNG.uniform(0, 2, (h, w)).astype(np.float32), T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))
@@ -78,6 +81,7 @@ EXAMPLES = {
         grasp_point_px=RNG.normal(size=(N_POSES, 2, N_LINES, 2)), contact=np.ones((N_POSES, 2, N_LINES), bool),
         normal=RNG.normal(size=(N_POSES, 2, N_LINES, 2))),
     "hitl.CaptureRequest": CaptureRequest(n_frames=5),
+    "hitl.FramesRequest": FramesRequest(frame_ids=["hand/3f9a2c1d/000041", "hand/3f9a2c1d/000042"]),
     "hitl.RGBDBurst": RGBDBurst(frames=[frame(), frame()]),
     "hitl.ArmState": arm_state(),
     "hitl.ArmCommand": ArmCommand(command=Velocity(twist_base=(0.1, 0, 0, 0, 0, 0.2), deadman_s=0.2)),
@@ -93,17 +97,17 @@ EXAMPLES = {
     "hitl.MotionStopReply": MotionStopReply(interrupted=["execute"]),
     "hitl.TeleopInput": TeleopInput(c1=1, c2=0, c3=-1),
     "hitl.AssistRequest": AssistRequest(frame=frame(), pixel_uv=(10.0, 20.0)),
-    "hitl.SegmentRequest": SegmentRequest(pixel_uv=(3.0, 4.0), frames=[frame()], n_frames=5, graspable=["cup"]),
+    "hitl.SegmentRequest": SegmentRequest(pixel_uv=(3.0, 4.0), frames=[frame(), "hand/3f9a2c1d/000042"], n_frames=5, graspable=["cup"]),
     "hitl.SegmentReply": SegmentReply(found=True, name="cup", votes={"cup": 420.0, "unknown": 100.0},
-                                      mask=RNG.integers(0, 2, (48, 64)).astype(bool), bbox_px=(1, 2, 30, 40), frame=frame()),
-    "hitl.SceneRequest": SceneRequest(views=[frame(), frame()], pixel_uv=(5.0, 6.0)),
+                                      mask=RNG.integers(0, 2, (48, 64)).astype(bool), bbox_px=(1, 2, 30, 40), frame_id="hand/3f9a2c1d/000042"),
+    "hitl.SceneRequest": SceneRequest(views=[frame(), "hand/3f9a2c1d/000042"], pixel_uv=(5.0, 6.0)),
     "hitl.SceneReply": SceneReply(object=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(20, 3))),
                                   scene=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(50, 3))),
                                   point_base=(0.5, 0.0, 0.02), alignment_residual_m=0.001),
     "hitl.LocateRequest": LocateRequest(name="mug", frames=[frame()], pixel_uv=(1.0, 1.0)),
     "hitl.LocateReply": LocateReply(found=True, T_base_obj=pose(FRAME_BASE, "object"), fitness=0.9, rmse_m=0.002,
                                     accepted=True, grasps=[Grasp(pose=pose(), width_m=0.05, score=0.9)]),
-    "hitl.DetectRequest": DetectRequest(frame=frame(), pixel_uv=(2.0, 3.0)),
+    "hitl.DetectRequest": DetectRequest(frame="hand/3f9a2c1d/000042", pixel_uv=(2.0, 3.0)),
     "hitl.DetectReply": DetectReply(grasps=[Grasp(pose=pose(), width_m=0.05, score=0.9, category="top")], candidates=12),
     "hitl.RefineRequest": RefineRequest(grasp=Grasp(pose=pose(), width_m=0.05, score=0.9),
                                         object=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(20, 3))),
@@ -132,6 +136,9 @@ EXAMPLES = {
 
 def assert_same(a, b) -> None:
     assert type(a) is type(b)
+    if not hasattr(type(a), "model_fields"):   # a list item that is a plain value (a frame id)
+        assert a == b
+        return
     for name in type(a).model_fields:
         va, vb = getattr(a, name), getattr(b, name)
         if isinstance(va, np.ndarray):
