@@ -4,6 +4,9 @@
 
 A router and an echo service (encode + decode on both sides included) run as their own processes, as in deployment; this process is the
 client. Round trips are measured with shared memory on (the deploy/ default) and off (plain TCP).
+With shared memory on, the same service process also answers a raw Zenoh queryable whose 4 MB reply
+is allocated from Zenoh's SHM provider and filled for each query, and this process reads it:
+Zenoh's own round trip, measured in the same run, that ours (codec and all) is compared against.
 Anchors (DESIGN.md, these machines): 0.7 ms for 100 B, 1.2 ms for 4 MB with shared memory,
 8.6 ms over plain TCP, 0.5 ms to pack a 3.6 MB cloud.
 """
@@ -13,9 +16,11 @@ import re
 import subprocess
 import sys
 import time
+from typing import Callable
 
 import numpy as np
 import zenoh
+import zenoh.shm
 
 from bench.common import row, write_results
 from schemas import codec, keys
@@ -24,13 +29,16 @@ from schemas.sensing import PointCloud
 from services.common.client import call
 from services.common.config import ServiceConfig, client_of
 from services.common.service import Service
+from services.common.shm import ShmPayloads, zenoh_shm_enabled
 
 ECHO = QuerySpec("bench", "echo", PointCloud, PointCloud, "returns the cloud it got (benchmark only)")
 LARGE_REPLY = QuerySpec("bench", "large", PointCloud, PointCloud, "answers any request with a 4 MB cloud (benchmark only)")
+ZENOH_REFERENCE = QuerySpec("bench", "zenoh_shm", PointCloud, PointCloud,
+                            "raw Zenoh: 4 MB of bytes from the SHM provider, no codec (benchmark only)")
 SMALL_POINTS = 1          # a 111-byte payload
 LARGE_POINTS = 349_525    # a 4 MB payload
 CODEC_POINTS = 300_000    # 3.6 MB of xyz
-ROUNDS = {"100B": 300, "4MB_reply": 60, "4MB_echo": 30}
+ROUNDS = {"100B": 300, "4MB_reply": 200, "4MB_echo": 30}
 CODEC_ROUNDS = 50
 
 
@@ -42,7 +50,30 @@ def serve(endpoint: str, shm: bool) -> None:
     large = large_cloud()
     service.query(ECHO, lambda cloud: cloud)
     service.query(LARGE_REPLY, lambda _: large)
+    reference = []  # held until the process ends
+    if shm:
+        service.after_start(lambda s: reference.append(zenoh_reference(s.session, len(codec.encode(large)))))
     service.run()
+
+
+def zenoh_reference(session: zenoh.Session, size: int) -> zenoh.Queryable:
+    """Zenoh's own shared-memory reply: each query gets a provider buffer filled with ``size`` bytes."""
+    provider = zenoh.shm.ShmProvider.default_backend(16 * size)
+    data = np.random.default_rng(0).bytes(size)
+
+    def reply(query: zenoh.Query) -> None:
+        buffer = provider.alloc((size, zenoh.shm.AllocAlignment.ALIGN_1_BYTE), zenoh.shm.GarbageCollect())
+        buffer[:] = data
+        query.reply(query.key_expr, zenoh.ZBytes(buffer))
+
+    return session.declare_queryable(ZENOH_REFERENCE.key(keys.DEFAULT_ROBOT), reply)
+
+
+def raw_get(session: zenoh.Session, key: str) -> int:
+    """One raw Zenoh query; reads the payload as our client does (``to_bytes``)."""
+    for reply in session.get(key, timeout=10.0):
+        return len(reply.ok.payload.to_bytes())
+    raise RuntimeError(f"no reply from {key}")
 
 
 def large_cloud() -> PointCloud:
@@ -69,6 +100,7 @@ def round_trips(shm: bool) -> list[dict]:
     try:
         conf = client_of(endpoint)
         conf.insert_json5("transport/shared_memory/enabled", "true" if shm else "false")
+        payloads = ShmPayloads(ServiceConfig().shm, zenoh_shm_enabled(conf))
         with zenoh.open(conf) as session:
             deadline = time.monotonic() + 30
             while not list(session.liveliness().get(keys.alive_key(keys.DEFAULT_ROBOT, "bench"), timeout=1)):
@@ -77,20 +109,31 @@ def round_trips(shm: bool) -> list[dict]:
                 time.sleep(0.05)
             transport = "shm" if shm else "tcp"
             small = PointCloud(frame="base", points_m=np.zeros((SMALL_POINTS, 3)))
-            cases = [  # (label, key, request, anchor)
-                ("100B", ECHO.key(keys.DEFAULT_ROBOT), small, "0.7 ms"),
-                ("4MB_reply", LARGE_REPLY.key(keys.DEFAULT_ROBOT), small, "1.2 ms (shm) / 8.6 ms (tcp)"),
-                ("4MB_echo", ECHO.key(keys.DEFAULT_ROBOT), large_cloud(), "4 MB each way"),
+            def ours(key: str, request: PointCloud) -> Callable[[], object]:
+                return lambda: call(session, key, request, PointCloud, 10.0, shm=payloads)
+
+            cases = [  # (label, one round trip, anchor)
+                ("100B", ours(ECHO.key(keys.DEFAULT_ROBOT), small), "0.7 ms"),
+                ("4MB_reply", ours(LARGE_REPLY.key(keys.DEFAULT_ROBOT), small), "1.2 ms (shm) / 8.6 ms (tcp)"),
+                ("4MB_echo", ours(ECHO.key(keys.DEFAULT_ROBOT), large_cloud()), "4 MB each way"),
             ]
-            for label, key, request, anchor in cases:
+            if shm:
+                cases.append(("4MB_reply_zenoh_own", lambda: raw_get(session, ZENOH_REFERENCE.key(keys.DEFAULT_ROBOT)),
+                              "Zenoh alone, same run: ours within 2x"))
+            for _, once, _ in cases:
                 for _ in range(5):  # warm up connections and allocators
-                    call(session, key, request, PointCloud, 10.0)
-                samples = []
-                for _ in range(ROUNDS[label]):
-                    start = time.perf_counter()
-                    call(session, key, request, PointCloud, 10.0)
-                    samples.append(time.perf_counter() - start)
-                median, p99 = percentiles_ms(samples)
+                    once()
+            # Interleaved, round by round: a burst of load from other work hits every case alike.
+            rounds = {label: ROUNDS[label.removesuffix("_zenoh_own")] for label, _, _ in cases}
+            samples: dict[str, list[float]] = {label: [] for label, _, _ in cases}
+            for r in range(max(rounds.values())):
+                for label, once, _ in cases:
+                    if r < rounds[label]:
+                        start = time.perf_counter()
+                        once()
+                        samples[label].append(time.perf_counter() - start)
+            for label, _, anchor in cases:
+                median, p99 = percentiles_ms(samples[label])
                 rows.append(row(f"query_rtt_{label}_{transport}_median", median, "ms", anchor))
                 rows.append(row(f"query_rtt_{label}_{transport}_p99", p99, "ms", ""))
     finally:

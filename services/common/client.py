@@ -19,6 +19,7 @@ from schemas import codec
 from schemas.base import Message
 from schemas.errors import CallTimeout, DecodeError, ErrorCode, ErrorReply, RemoteError, Unavailable
 from schemas.keys import QuerySpec
+from services.common import shm as shm_payloads
 
 R = TypeVar("R", bound=Message)
 
@@ -29,10 +30,13 @@ _ZENOH_TIMEOUT_PAYLOAD = b"Timeout"
 
 
 def call(session: zenoh.Session, key: str, request: Message, reply_type: type[R],
-         timeout_s: float = DEFAULT_TIMEOUT_S, *, max_bytes: int = codec.DEFAULT_MAX_PAYLOAD_BYTES) -> R:
-    """Send ``request`` to the queryable at ``key`` and return its typed reply."""
+         timeout_s: float = DEFAULT_TIMEOUT_S, *, max_bytes: int = codec.DEFAULT_MAX_PAYLOAD_BYTES,
+         shm: shm_payloads.ShmPayloads | None = None) -> R:
+    """Send ``request`` to the queryable at ``key`` and return its typed reply. A large request comes
+    from shared memory (``shm``, default: the process's :data:`services.common.shm.DEFAULT`)."""
     start = time.monotonic()
-    replies = session.get(key, payload=codec.encode(request),
+    shm = shm or shm_payloads.DEFAULT
+    replies = session.get(key, payload=shm.payload(codec.encode(request)),
                           encoding=zenoh.Encoding(codec.encoding_label(type(request))), timeout=timeout_s)
     for reply in replies:
         if reply.ok is not None:

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from schemas.codec import DEFAULT_MAX_PAYLOAD_BYTES
 from schemas.keys import DEFAULT_ROBOT, check_chunk
+from services.common.shm import ShmSettings
 
 #: Where a service looks for its router when no Zenoh flag says otherwise.
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -46,6 +47,8 @@ class ServiceConfig(BaseModel):
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
     queue_depth: int = Field(16, ge=1, le=1024)
     """Queries waiting per queryable before Zenoh pushes back."""
+    shm: ShmSettings = ShmSettings()
+    """Which replies and publications come from Zenoh's shared-memory provider (services/common/shm.py)."""
 
     @field_validator("robot")
     @classmethod

@@ -20,6 +20,7 @@ import socket
 import threading
 import time
 import traceback
+from collections import Counter
 from typing import Any, Callable, Generic
 
 import zenoh
@@ -31,6 +32,7 @@ from schemas.keys import QuerySpec, Req, Rep, TopicSpec, Msg
 from schemas.service import Health, HealthRequest
 from services import __version__
 from services.common.config import ServiceConfig
+from services.common.shm import ShmPayloads, zenoh_shm_enabled
 
 Handler = Callable[[Any], Message]
 
@@ -41,9 +43,10 @@ WORKER_JOIN_TIMEOUT_S = 5.0
 class Publisher(Generic[Msg]):
     """A typed publisher: ``put(message)`` encodes and publishes on the spec's key."""
 
-    def __init__(self, spec: TopicSpec[Msg], key: str) -> None:
+    def __init__(self, spec: TopicSpec[Msg], key: str, shm: ShmPayloads) -> None:
         self.spec = spec
         self.key = key
+        self._shm = shm
         self._encoding = zenoh.Encoding(codec.encoding_label(spec.message))
         self._publisher: zenoh.Publisher | None = None
 
@@ -57,7 +60,7 @@ class Publisher(Generic[Msg]):
             raise TypeError(f"{self.key} publishes {self.spec.message.__name__}, got {type(message).__name__}")
         if self._publisher is None:
             raise RuntimeError(f"publisher {self.key} used before the service started")
-        self._publisher.put(codec.encode(message))
+        self._publisher.put(self._shm.payload(codec.encode(message)))
 
     def _undeclare(self) -> None:
         if self._publisher is not None:
@@ -75,6 +78,8 @@ class Service:
         self.version = version
         self.log = logging.getLogger(f"hitl.{name}")
         self._zenoh_config = zenoh_config
+        self.shm = ShmPayloads(config.shm, zenoh_shm_enabled(zenoh_config))
+        """Where large replies and publications are allocated (shared memory, or plain bytes)."""
         self._handlers: list[tuple[QuerySpec, Handler]] = []
         self._publishers: list[Publisher] = []
         self._session: zenoh.Session | None = None
@@ -84,6 +89,9 @@ class Service:
         self._after_start: list[Callable[[Service], None]] = []
         self._before_close: list[Callable[[Service], None]] = []
         self._started_at_s = time.time()
+        self.bytes_in: Counter[str] = Counter()
+        self.bytes_out: Counter[str] = Counter()
+        """Request and reply bytes of the queries answered, by key (what crossed to and from here)."""
         self.query(keys.health(self.name), self._health)
 
     # -- building ---------------------------------------------------------------------------
@@ -99,7 +107,7 @@ class Service:
         """A typed publisher on ``spec``; usable once the service has started."""
         if spec.service != self.name:
             raise ValueError(f"service {self.name!r} cannot publish {spec.service}/{spec.name}")
-        pub = Publisher(spec, spec.key(self.config.robot))
+        pub = Publisher(spec, spec.key(self.config.robot), self.shm)
         self._publishers.append(pub)
         if self._session is not None:
             pub._declare(self._session)
@@ -198,7 +206,9 @@ class Service:
                                detail={"service": self.name, "key": key})
             self._reply_error(query, key, error, start)
             return
-        query.reply(key, payload, encoding=zenoh.Encoding(codec.encoding_label(spec.reply)))
+        query.reply(key, self.shm.payload(payload), encoding=zenoh.Encoding(codec.encoding_label(spec.reply)))
+        self.bytes_in[key] += _payload_size(query)
+        self.bytes_out[key] += len(payload)
         self.log.info("%s ok %.2f ms (%d B in, %d B out)", key, _ms_since(start), _payload_size(query), len(payload))
 
     def _decode_request(self, spec: QuerySpec, query: zenoh.Query) -> Message:

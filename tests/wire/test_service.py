@@ -15,6 +15,7 @@ from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import ServiceConfig, client_of
 from services.common.service import Service
+from services.common.shm import ShmPayloads, ShmSettings
 
 ECHO = QuerySpec("testsvc", "echo", PointCloud, PointCloud, "returns the cloud it got")
 FAIL = QuerySpec("testsvc", "fail", PointCloud, PointCloud, "raises inside the handler")
@@ -157,3 +158,37 @@ def test_a_service_cannot_serve_another_services_key(router):
     svc = Service("refine", ServiceConfig(), client_of(router))
     with pytest.raises(ValueError, match="cannot serve testsvc/echo"):
         svc.query(ECHO, echo)
+
+
+def test_large_replies_and_requests_come_from_shared_memory(router, session):
+    """Over the threshold from the SHM provider, under it plain bytes; both arrive the same."""
+    svc = Service("testsvc", ServiceConfig(shm={"threshold_bytes": 64 * 1024}), client_of(router))
+    svc.query(ECHO, echo)
+    payloads = ShmPayloads(ShmSettings(threshold_bytes=64 * 1024))
+    with svc:
+        small, large = cloud(10), cloud(100_000)            # 0.1 kB and 1.2 MB
+        assert call(session, ECHO.key("demo"), small, PointCloud, shm=payloads).points_m.shape == (10, 3)
+        assert (svc.shm.shm_payloads, payloads.shm_payloads) == (0, 0)
+        got = call(session, ECHO.key("demo"), large, PointCloud, shm=payloads)
+        np.testing.assert_array_equal(got.points_m, large.points_m)
+        assert (svc.shm.shm_payloads, payloads.shm_payloads) == (1, 1)
+
+
+def test_shared_memory_off_sends_bytes(router, session):
+    off = Service("testsvc", ServiceConfig(shm={"enabled": False}), client_of(router))
+    off.query(ECHO, echo)
+    with off:
+        payloads = ShmPayloads(ShmSettings(enabled=False))
+        big = cloud(100_000)
+        np.testing.assert_array_equal(call(session, ECHO.key("demo"), big, PointCloud, shm=payloads).points_m, big.points_m)
+        assert (off.shm.shm_payloads, payloads.shm_payloads) == (0, 0)
+    zconf = client_of(router)
+    zconf.insert_json5("transport/shared_memory/enabled", "false")
+    assert not Service("testsvc", ServiceConfig(), zconf).shm.active   # Zenoh's own switch counts too
+
+
+def test_shared_memory_settings_are_checked():
+    with pytest.raises(ValueError, match="threshold_bytes"):
+        ShmSettings(threshold_bytes=-1)
+    with pytest.raises(ValueError, match="shm"):
+        ServiceConfig(shm={"pool_bytes": 10})
