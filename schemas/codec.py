@@ -11,6 +11,8 @@ the version, then every field (types, ranges, dtypes, shapes, finiteness).
 """
 from __future__ import annotations
 
+import os
+import struct
 from typing import Any, TypeVar
 
 import msgpack
@@ -28,11 +30,45 @@ DEFAULT_MAX_PAYLOAD_BYTES = 64 * 1024 * 1024
 MEDIA_TYPE = "application/msgpack"
 
 
+#: Binary fields at least this long are packed as msgpack bin 32 (as msgpack itself does from 64 KiB)
+#: and spliced in by :func:`_parts` rather than copied through the packer.
+_SPLICE_MIN_BYTES = 1 << 16
+_BIN32 = struct.Struct(">BI")
+
+
 def encode(message: Message) -> bytes:
     """One message as envelope bytes."""
-    body = message.model_dump(mode="python")
-    return msgpack.packb({"schema": message.schema_name, "version": message.schema_version, "body": body},
-                         use_bin_type=True)
+    return b"".join(_parts(message))
+
+
+def _parts(message: Message) -> list[bytes | memoryview]:
+    """The envelope bytes in parts, large arrays as views of their own memory: joined they equal
+    ``msgpack.packb`` of the envelope byte for byte, but a 4 MB array is copied once (by the join)
+    instead of through the packer's growing buffer and then into its bytes (0.4 against 0.6 ms)."""
+    large: list[memoryview] = []
+    token = os.urandom(12)
+
+    def swap(value: Any) -> Any:  # each large buffer becomes a 16-byte placeholder naming it
+        if isinstance(value, dict):
+            return {k: swap(v) for k, v in value.items()}
+        if isinstance(value, list):
+            return [swap(v) for v in value]
+        if isinstance(value, memoryview) and value.nbytes >= _SPLICE_MIN_BYTES:
+            large.append(value)
+            return token + (len(large) - 1).to_bytes(4, "little")
+        return value
+
+    body = swap(message.model_dump(mode="python"))
+    skeleton = msgpack.packb({"schema": message.schema_name, "version": message.schema_version, "body": body},
+                             use_bin_type=True)
+    parts: list[bytes | memoryview] = []
+    start = 0
+    for i, data in enumerate(large):
+        at = skeleton.index(b"\xc4\x10" + token + i.to_bytes(4, "little"), start)  # bin 8 of 16 bytes
+        parts += [skeleton[start:at], _BIN32.pack(0xC6, data.nbytes), data]
+        start = at + 18
+    parts.append(skeleton[start:])
+    return parts
 
 
 def encoding_label(message_type: type[Message]) -> str:

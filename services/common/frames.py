@@ -60,8 +60,15 @@ class FrameRing:
                 self._frames.popitem(last=False)
 
     def missing(self, frame_ids: Iterable[str]) -> list[str]:
+        """The ids the ring lacks; those it holds become the newest (a fetch to follow keeps them)."""
         with self._lock:
-            return [i for i in dict.fromkeys(frame_ids) if i not in self._frames]
+            lacking = []
+            for i in dict.fromkeys(frame_ids):
+                if i in self._frames:
+                    self._frames.move_to_end(i)
+                else:
+                    lacking.append(i)
+            return lacking
 
     def get(self, frame_ids: Sequence[str]) -> list[RGBDFrame]:
         """The frames in the order asked, or :class:`NotFound` naming every id the ring lacks."""
