@@ -325,3 +325,12 @@ def test_a_task_names_a_target():
         TaskRequest(object_name="mug", assisted=True)
     both = TaskRequest(pixel_uv=(1.0, 2.0), object_name="mug")     # the named object, at that pixel
     assert codec.decode(codec.encode(both), TaskRequest) == both
+
+
+def test_large_arrays_are_spliced_byte_for_byte_as_msgpack_packs_them():
+    """Arrays from 64 KiB up go into the payload as views (one copy); the bytes are msgpack's own."""
+    burst = RGBDBurst(frames=[frame(480, 640), frame(480, 640)])      # 4 arrays of 0.9 and 1.2 MB
+    envelope = {"schema": burst.schema_name, "version": burst.schema_version, "body": burst.model_dump(mode="python")}
+    payload = codec.encode(burst)
+    assert payload == msgpack.packb(envelope, use_bin_type=True)
+    assert_same(codec.decode(payload, RGBDBurst), burst)
