@@ -162,6 +162,9 @@ def codec_rows() -> list[dict]:
 
 def main() -> None:
     rows = codec_rows() + round_trips(shm=True) + round_trips(shm=False)
+    value = {r["name"]: r["value"] for r in rows}
+    rows.append(row("query_rtt_4MB_reply_shm_over_zenoh_own", value["query_rtt_4MB_reply_shm_median"]
+                    / value["query_rtt_4MB_reply_zenoh_own_shm_median"], "x", "within 2x (issue 11)"))
     write_results("wire", rows, notes="router and echo service in their own processes, client here; loopback")
 
 
