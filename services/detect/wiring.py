@@ -1,6 +1,10 @@
 """The detect service's query: ``detect/grasps`` (chapter 5). The detector and its filter are
-built from the service's settings when it starts (``[detector]`` and ``[filter]``)."""
+built from the service's settings when it starts (``[detector]`` and ``[filter]``).
+
+A frame given by id comes from the vision service's ring (``vision/frames``, on the same machine),
+which fetches it from the camera once for both services (``services/common/frames.py``)."""
 from __future__ import annotations
+
 
 import numpy as np
 from pydantic import Field
@@ -11,6 +15,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import MAX_OPENING_M, Grasp
 from schemas.vision import DetectReply, DetectRequest
 from services.common.config import ServiceConfig
+from services.common.frames import FrameRing, FrameRingSettings, FrameSource, fetch_over
 from services.common.service import Service
 from services.detect.antipodal import AntipodalConfig, AntipodalDetector
 from services.detect.detector import DetectInputError
@@ -23,21 +28,27 @@ class DetectConfig(ServiceConfig):
     """The antipodal detector (sec. 5.1; each field's source is in services/detect/antipodal.py)."""
     filter: FilterConfig = Field(default_factory=FilterConfig)
     """Algorithm 5.1: per-category workspace limits (``per_category``) and the quality requirement (sec. 5.2)."""
-
+    frame_ring: FrameRingSettings = FrameRingSettings(capacity=2)
+    """[choice] One task asks for one frame (view 0); two allow a retry without a second fetch."""
+    frame_fetch_timeout_s: float = Field(10.0, gt=0)
+    """Longest the service waits for a frame from the vision service's ring (s)."""
 
 class Detect:
     """``detect/grasps`` with the detector and the filter of the settings."""
 
-    def __init__(self, detector: AntipodalDetector, filter_config: FilterConfig) -> None:
+    def __init__(self, detector: AntipodalDetector, filter_config: FilterConfig, frames: FrameSource) -> None:
         self.detector = detector
         self.filter_config = filter_config
+        self.frames = frames
 
     @classmethod
-    def from_config(cls, config: DetectConfig) -> "Detect":
-        return cls(AntipodalDetector.from_config(config.detector), config.filter)
+    def from_config(cls, config: DetectConfig, fetch=None) -> "Detect":
+        """``fetch`` gets the frames this service lacks (by id); without one, only frames given in full work."""
+        return cls(AntipodalDetector.from_config(config.detector), config.filter,
+                   FrameSource(FrameRing(config.frame_ring), fetch))
 
     def grasps(self, request: DetectRequest) -> DetectReply:
-        frame = RGBD.from_message(request.frame)
+        frame = RGBD.from_message(self.frames.resolve([request.frame])[0])
         scene_cam = None
         if request.scene is not None:
             if request.scene.frame != FRAME_BASE:
@@ -60,6 +71,7 @@ class Detect:
 
 
 def build(service: Service) -> Detect:
-    detect = Detect.from_config(service.config)
+    config = service.config
+    detect = Detect.from_config(config, fetch_over(service, lambda _: keys.VISION_FRAMES, config.frame_fetch_timeout_s))
     service.query(keys.DETECT_GRASPS, detect.grasps)
     return detect
