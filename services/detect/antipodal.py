@@ -26,7 +26,7 @@ this detector keeps the same input, mask and output, and replaces the network by
 5. Fingers close where they would: the object's extent inside the closing region V_gr (eq. 6.8)
    gives the real contacts and width; the pose is centred between them (the 2F-85's fingers close
    symmetrically, an off-centre pose would push the object).
-6. Collision check with the 2F-85 boxes of ``services.core.gripper`` (fingers at the opening,
+6. Collision check with the 2F-85 boxes of ``services.core.collision`` (fingers at the opening,
    housing, forearm, each swept back along the approach by ``approach_sweep_m``): no box below the
    support + clearance, no scene point inside a box, no neighbour point between the fingers.
 
@@ -41,7 +41,6 @@ The score in [0, 1] is the product of three factors:
 """
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -53,7 +52,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from services.core.gripper import GRIPPER, Box, Gripper2F85
+from services.core.collision import GripperBoxes, any_point_in_boxes, gripper_boxes, lowest_point_m
+from services.core.gripper import GRIPPER, Gripper2F85
 from services.core.support import SupportPlane, fit_support_plane
 from services.detect.detector import GraspCandidate, GraspDetector, check_request, mask_side_px, square_mask
 from services.core.frames import RGBD
@@ -72,9 +72,6 @@ NORMAL_MAX_NN = 30
 """[choice] at most this many neighbours per normal (open3d hybrid search)."""
 BORDER_MARGIN_PX = 2
 """[choice] a wall is made only if the top's continuation projects this far inside the image."""
-SUB_BOX_M = 0.03
-"""[choice] gripper bodies are tested for points in pieces at most this long: each piece's enclosing
-ball is tight, so a KD-tree hands few points to the exact test."""
 
 
 class NoGraspReason(StrEnum):
@@ -313,49 +310,7 @@ def _normals(points: np.ndarray, radius_m: float) -> np.ndarray:
     return np.asarray(cloud.normals)
 
 
-# --- collision geometry -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class GripperBoxes:
-    """The 2F-85 bodies as box bounds in G, swept back along the approach; fingers for opening 0
-    (shift them by +-opening/2 along x)."""
-
-    finger_pos_lo: np.ndarray
-    finger_pos_hi: np.ndarray
-    finger_neg_lo: np.ndarray
-    finger_neg_hi: np.ndarray
-    body_lo: np.ndarray            # (2, 3): housing, forearm
-    body_hi: np.ndarray
-
-    @classmethod
-    def of(cls, gripper: Gripper2F85, sweep_m: float) -> "GripperBoxes":
-        def swept(box: Box) -> tuple[np.ndarray, np.ndarray]:
-            lo, hi = np.array(box.lo, float), np.array(box.hi, float)
-            lo[2] -= sweep_m
-            return lo, hi
-
-        fp, fn = swept(gripper.finger_box(+1, 0.0)), swept(gripper.finger_box(-1, 0.0))
-        hs, fa = swept(gripper.housing_box()), swept(gripper.forearm_box())
-        return cls(fp[0], fp[1], fn[0], fn[1], np.stack([hs[0], fa[0]]), np.stack([hs[1], fa[1]]))
-
-    def all_boxes(self, opening_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(K, 4, 3) lo and hi of the fingers (+x, -x), housing and forearm for each opening."""
-        half = np.asarray(opening_m, float)[:, None] / 2 * np.array([1.0, 0.0, 0.0])
-        k = len(half)
-        lo = np.concatenate([(self.finger_pos_lo + half)[:, None], (self.finger_neg_lo - half)[:, None],
-                             np.broadcast_to(self.body_lo, (k, 2, 3))], axis=1)
-        hi = np.concatenate([(self.finger_pos_hi + half)[:, None], (self.finger_neg_hi - half)[:, None],
-                             np.broadcast_to(self.body_hi, (k, 2, 3))], axis=1)
-        return lo, hi
-
-
-def lowest_point_m(R_table_gripper: np.ndarray, t_table_gripper: np.ndarray, lo: np.ndarray,
-                   hi: np.ndarray) -> np.ndarray:
-    """(K,) lowest height (table-frame z) over the boxes [lo, hi] (K, B, 3) in G of poses (K, 3, 3),
-    (K, 3): the support function of each box along -z, no corner enumeration."""
-    rz = R_table_gripper[:, 2, :][:, None, :]                   # row z of R: z of each G axis
-    return t_table_gripper[:, 2] + np.minimum(rz * lo, rz * hi).sum(-1).min(-1)
+# --- collision ---------------------------------------------------------------------------------------------
 
 
 def collision_free(T_table_gripper: np.ndarray, opening_m: np.ndarray, obstacles_table: np.ndarray,
@@ -369,59 +324,18 @@ def collision_free(T_table_gripper: np.ndarray, opening_m: np.ndarray, obstacles
     inside the closing region V_gr (eq. 6.8) narrowed to the opening."""
     T = np.asarray(T_table_gripper, float).reshape(-1, 4, 4)
     opening = np.broadcast_to(np.asarray(opening_m, float), (len(T),))
-    R, t = T[:, :3, :3], T[:, :3, 3]
-    lo, hi = GripperBoxes.of(gripper, sweep_m).all_boxes(opening)
-    free = lowest_point_m(R, t, lo, hi) >= clearance_m
+    boxes = gripper_boxes(opening, sweep_m=sweep_m, gripper=gripper)
+    free = lowest_point_m(T, boxes) >= clearance_m
     if len(obstacles_table) and free.any():
-        free[free] = ~_any_point_in_boxes(R[free], t[free], np.asarray(obstacles_table, float), lo[free], hi[free])
+        free[free] = ~any_point_in_boxes(T[free], obstacles_table, boxes.take(free))
     if between_fingers_table is not None and len(between_fingers_table) and free.any():
         region = gripper.grasp_region()
-        g_lo = np.tile(np.array(region.lo, float), (len(T), 1))
-        g_hi = np.tile(np.array(region.hi, float), (len(T), 1))
-        g_lo[:, 0], g_hi[:, 0] = -opening / 2, opening / 2
-        free[free] = ~_any_point_in_boxes(R[free], t[free], np.asarray(between_fingers_table, float),
-                                          g_lo[free][:, None], g_hi[free][:, None])
+        lo = np.tile(np.array(region.lo, float), (len(T), 1, 1))
+        hi = np.tile(np.array(region.hi, float), (len(T), 1, 1))
+        lo[:, 0, 0], hi[:, 0, 0] = -opening / 2, opening / 2
+        closing = GripperBoxes(lo[free], hi[free], ("closing_region",))
+        free[free] = ~any_point_in_boxes(T[free], between_fingers_table, closing)
     return free
-
-
-def _any_point_in_boxes(R: np.ndarray, t: np.ndarray, points: np.ndarray, lo: np.ndarray,
-                        hi: np.ndarray) -> np.ndarray:
-    """(K,) whether any point lies in any of the boxes [lo, hi] (K, B, 3) in G of the poses (R, t).
-
-    Each box is cut into pieces of at most SUB_BOX_M; a KD-tree returns the points in each piece's
-    enclosing ball and only those are tested exactly. A box has the same size for every pose (the
-    fingers only shift with the opening)."""
-    hit = np.zeros(len(R), dtype=bool)
-    if len(R) == 0 or len(points) == 0:
-        return hit
-    tree = cKDTree(points)
-    p_lo, p_hi = points.min(0), points.max(0)
-    R32, t32, points32 = R.astype(np.float32), t.astype(np.float32), points.astype(np.float32)  # mm-level tests
-    for b in range(lo.shape[1]):
-        size = hi[0, b] - lo[0, b]
-        n = np.maximum(1, np.ceil(size / SUB_BOX_M - 1e-9)).astype(int)
-        piece = size / n
-        radius = float(np.linalg.norm(piece)) / 2
-        grid = np.stack(np.meshgrid(*(np.arange(k) + 0.5 for k in n), indexing="ij"), -1).reshape(-1, 3) * piece
-        todo = np.flatnonzero(~hit)                               # a pose that hit a body is done
-        if len(todo) == 0:
-            break
-        centers = (np.einsum("kij,ksj->ksi", R[todo], lo[todo, b, None, :] + grid[None])
-                   + t[todo, None]).reshape(-1, 3)
-        # Pieces whose ball misses the cloud's bounding box (most of a forearm up in the air) need no query.
-        near = np.flatnonzero(((centers >= p_lo - radius) & (centers <= p_hi + radius)).all(1))
-        if len(near) == 0:
-            continue
-        lists = tree.query_ball_point(centers[near], radius)
-        lengths = np.fromiter(map(len, lists), np.int64, len(lists))
-        if not lengths.any():
-            continue
-        idx = np.fromiter(itertools.chain.from_iterable(lists), np.int64, int(lengths.sum()))
-        pose = todo[np.repeat(near // len(grid), lengths)]
-        p_G = np.einsum("nji,nj->ni", R32[pose], points32[idx] - t32[pose])   # R^T (p - t)
-        inside = ((p_G >= lo[pose, b]) & (p_G <= hi[pose, b])).all(1)
-        hit[pose[inside]] = True
-    return hit
 
 
 # --- the detector -----------------------------------------------------------------------------------------
@@ -524,7 +438,8 @@ class AntipodalDetector(GraspDetector):
         """Farthest a gripper body can reach from the click: the swept boxes' farthest corner from the
         contact centre, plus a stroke and the mask (the contact line crosses the mask)."""
         g, cfg = self.gripper, self.config
-        lo, hi = GripperBoxes.of(g, cfg.approach_sweep_m).all_boxes(np.array([g.stroke_m]))
+        swept = gripper_boxes(g.stroke_m, sweep_m=cfg.approach_sweep_m, gripper=g)
+        lo, hi = swept.lo, swept.hi
         center = np.array([0.0, 0.0, g.contact_center_z_m])
         reach = np.linalg.norm(np.maximum(np.abs(lo - center), np.abs(hi - center)), axis=-1).max()
         return float(reach + g.stroke_m + cfg.mask_side_m)
@@ -600,16 +515,14 @@ class AntipodalDetector(GraspDetector):
         T_all, centers, axes, psi, flips = poses.T, poses.centers, poses.axes, poses.psi, poses.flips
         obj, normals = sc.obj, sc.normals
         n_pairs, n_app = T_all.shape[:2]
-        boxes = GripperBoxes.of(g, cfg.approach_sweep_m)
         # Clear of the support first: it needs no points and removes most poses from below. Housing and
         # forearm; and the fingers' mid-plane x = 0, since one finger is always at least that low
         # whatever the opening.
-        mid_lo, mid_hi = boxes.finger_pos_lo.copy(), boxes.finger_pos_hi.copy()
-        mid_lo[0] = mid_hi[0] = 0.0
-        flat = T_all.reshape(-1, 4, 4)
-        body_ok = (lowest_point_m(flat[:, :3, :3], flat[:, :3, 3], np.vstack([boxes.body_lo, mid_lo])[None],
-                                  np.vstack([boxes.body_hi, mid_hi])[None])
-                   >= cfg.table_clearance_m).reshape(n_pairs, n_app)
+        body = gripper_boxes(0.0, sweep_m=cfg.approach_sweep_m, gripper=g).pick(["housing", "forearm", "finger_pos_x"])
+        lo, hi = body.lo.copy(), body.hi.copy()
+        lo[:, 2, 0] = hi[:, 2, 0] = 0.0
+        body = GripperBoxes(lo, hi, ("housing", "forearm", "finger_mid_plane"))
+        body_ok = (lowest_point_m(T_all.reshape(-1, 4, 4), body) >= cfg.table_clearance_m).reshape(n_pairs, n_app)
         counts["table"] = int(body_ok.sum())
 
         # What the fingers would close on: the object's extent inside V_gr (eq. 6.8), pair by pair.

@@ -17,6 +17,7 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.sim.camera import (BACKGROUND_ID, D435_COLOR_640x480, R_MJCAM_OPTICAL, ROBOT_ID, DepthNoise,
                                  Frame, Intrinsics, Renderer, T_gripper_cam_default)
@@ -533,10 +534,9 @@ class SimWorld:
         if np.any(p < lim.workspace_lo_m) or np.any(p > lim.workspace_hi_m) or np.linalg.norm(p) > lim.reach_m:
             raise CommandError(f"position {np.round(p, 4).tolist()} is outside the workspace "
                                f"{lim.workspace_lo_m}..{lim.workspace_hi_m} (reach {lim.reach_m} m)")
-        lowest = min(float((box.corners() @ R.T + p)[:, 2].min())
-                     for box in self.gripper_geometry.collision_boxes().values())
-        if lowest < TABLE_TOP_Z_M + lim.table_clearance_m:
-            raise CommandError(f"the gripper would reach {lowest - TABLE_TOP_Z_M:.4f} m below the table top")
+        lowest = float(lowest_point_m(T, gripper_boxes(gripper=self.gripper_geometry), offset_m=-TABLE_TOP_Z_M)[0])
+        if lowest < lim.table_clearance_m:
+            raise CommandError(f"the gripper would reach {lowest:.4f} m below the table top")
         return T
 
     # --- gripper commands ---------------------------------------------------------------------

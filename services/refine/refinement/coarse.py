@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.core.gripper import GRIPPER, Box, Gripper2F85
+from services.core.collision import GripperBoxes, count_points_in_boxes, gripper_boxes
+from services.core.gripper import GRIPPER, Gripper2F85
 
 from .geometry import rot_z, to_frame, translation
 from .params import (
@@ -114,38 +115,26 @@ def roll_change(points_G: np.ndarray, gripper: Gripper2F85 = GRIPPER) -> tuple[f
     return float(np.arctan2(dy, dx)), False  # the dissertation's vector between the primary contacts
 
 
-def _obstacles_inside(boxes: list[Box], points_G: np.ndarray, dy_m: np.ndarray) -> np.ndarray:
-    """(len(dy_m),) number of (point, box) pairs with the point inside the box after the gripper
-    moves by each dy along its y (a point's y in the moved frame is y - dy)."""
-    count = np.zeros(len(dy_m), np.intp)
-    for box in boxes:
-        (x0, y0, z0), (x1, y1, z1) = box.lo, box.hi
-        p = points_G[(points_G[:, 0] >= x0) & (points_G[:, 0] <= x1) & (points_G[:, 2] >= z0) & (points_G[:, 2] <= z1)]
-        if len(p):
-            y = p[:, 1, None] - dy_m[None, :]
-            count += ((y >= y0) & (y <= y1)).sum(axis=0)
-    return count
-
-
 def y_change(points_obstacle_G: np.ndarray, points_object_G: np.ndarray,
              gripper: Gripper2F85 = GRIPPER) -> tuple[float, int, int]:
     """(dy, obstacle points inside before, after) for the pose whose G the points are in."""
-    boxes = list(gripper.collision_boxes().values())
-    lo = np.min([b.lo for b in boxes], axis=0) - (0.0, Y_SHIFT_MAX_M, 0.0)
-    hi = np.max([b.hi for b in boxes], axis=0) + (0.0, Y_SHIFT_MAX_M, 0.0)
-    points_obstacle_G = points_obstacle_G[np.all((points_obstacle_G >= lo) & (points_obstacle_G <= hi), axis=1)]
-    zero = np.zeros(1)
-    before = int(_obstacles_inside(boxes, points_obstacle_G, zero)[0])
-    if before == 0:
-        return 0.0, 0, 0
+    boxes = gripper_boxes(gripper=gripper)
     n = int(round(Y_SHIFT_MAX_M / Y_SHIFT_STEP_M))
     dy = np.arange(-n, n + 1) * Y_SHIFT_STEP_M
-    inside = _obstacles_inside(boxes, points_obstacle_G, dy)
+    shifted = np.tile(np.eye(4), (len(dy), 1, 1))               # G moved by dy along its y, in G
+    shifted[:, 1, 3] = dy
+    # Only points some shifted box can reach take part (most of the scene is far from the gripper).
+    lo = boxes.lo.min(axis=(0, 1)) - (0.0, Y_SHIFT_MAX_M, 0.0)
+    hi = boxes.hi.max(axis=(0, 1)) + (0.0, Y_SHIFT_MAX_M, 0.0)
+    points_obstacle_G = points_obstacle_G[np.all((points_obstacle_G >= lo) & (points_obstacle_G <= hi), axis=1)]
+    before = int(count_points_in_boxes(shifted[n], points_obstacle_G, boxes)[0])
+    if before == 0:
+        return 0.0, 0, 0
+    inside = count_points_in_boxes(shifted, points_obstacle_G, boxes)
     # keep hold of the object: enough of its grasp-region points must stay in the region
     region = gripper.grasp_region()
-    held = _obstacles_inside([region], points_object_G, dy)
-    held0 = _obstacles_inside([region], points_object_G, zero)[0]
-    allowed = held >= Y_SHIFT_MIN_OBJECT_FRACTION * held0
+    held = count_points_in_boxes(shifted, points_object_G, GripperBoxes.shared([region.lo], [region.hi], ("grasp_region",)))
+    allowed = held >= Y_SHIFT_MIN_OBJECT_FRACTION * held[n]
     cost = np.where(allowed, inside, np.iinfo(np.intp).max)
     best = np.flatnonzero(cost == cost.min())
     k = best[np.argmin(np.abs(dy[best]))]

@@ -22,6 +22,7 @@ from contextlib import contextmanager
 import numpy as np
 from scipy.spatial import cKDTree
 
+from services.core.collision import count_points_in_boxes, gripper_boxes
 from services.core.gripper import GRIPPER, Gripper2F85
 
 from .coarse import CoarseResult, adjust
@@ -174,16 +175,8 @@ def default_top_down_grasp(object_points_base: np.ndarray, *, silhouette: Camera
 
 
 def collision_points(T_base_grasp: np.ndarray, points_base: np.ndarray, gripper: Gripper2F85 = GRIPPER) -> int:
-    """Points inside the pose's finger, housing and forearm boxes (the boxes of Fig. 7.3)."""
-    boxes = list(gripper.collision_boxes().values())
-    lo = np.min([b.lo for b in boxes], axis=0)
-    hi = np.max([b.hi for b in boxes], axis=0)
-    P = to_frame(T_base_grasp, points_base)
-    P = P[np.all((P >= lo) & (P <= hi), axis=1)]  # most points are nowhere near the gripper
-    inside = np.zeros(len(P), bool)
-    for box in boxes:
-        inside |= box.contains(P)
-    return int(inside.sum())
+    """Points inside the pose's finger (open), housing and forearm boxes (the boxes of Fig. 7.3)."""
+    return int(count_points_in_boxes(T_base_grasp, points_base, gripper_boxes(gripper=gripper))[0])
 
 
 def _top_down(obj: np.ndarray, mask: CameraMask | None, gripper: Gripper2F85) -> np.ndarray:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.core.support import SupportPlane, fit_support_plane
 
@@ -32,9 +33,8 @@ def below_support_m(T_base_grasp: np.ndarray, plane: SupportPlane | None, grippe
     """How far the pose's finger, housing and forearm boxes reach below the support (0 when they do not)."""
     if plane is None:
         return 0.0
-    R, t = T_base_grasp[:3, :3], T_base_grasp[:3, 3]
-    lowest = min(float(plane.height_m(box.corners() @ R.T + t).min()) for box in gripper.collision_boxes().values())
-    return max(0.0, -lowest)
+    lowest = lowest_point_m(T_base_grasp, gripper_boxes(gripper=gripper), normal=plane.normal, offset_m=plane.offset_m)
+    return max(0.0, -float(lowest[0]))
 
 
 def hidden_support_points(scene: np.ndarray, obj: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
