@@ -404,7 +404,8 @@ class AntipodalDetector(GraspDetector):
         scene = scene[np.linalg.norm(scene - click_cam, axis=1) <= self._crop_radius_m()]
 
         up_cam = None if frame.T_base_cam is None else np.asarray(frame.T_base_cam)[2, :3]   # base z in C
-        support = fit_support_plane(scene, distance_m=cfg.plane_distance_m, up=up_cam, seed=cfg.random_seed)
+        support = fit_support_plane(scene, distance_m=cfg.plane_distance_m, up=up_cam, near_point=click_cam,
+                                    seed=cfg.random_seed)
         if support is None:
             return Detection([], NoGraspReason.NO_SUPPORT, side_px)
         T_cam_table = table_frame(support, click_cam)

@@ -1,7 +1,8 @@
 """The object's own points in a fused scene cloud, when no segmentation mask is at hand (path a).
 
-The support is the dominant plane (RANSAC); what stands on it is clustered by distance (DBSCAN),
-and the object is the cluster nearest the user's selected point. Touching objects end up in one
+The support is the plane under the user's selected point (the core fit: RANSAC, facing base +z);
+what stands on it is clustered by distance (DBSCAN), and the object is the cluster nearest the
+selected point. Touching objects end up in one
 cluster here: with a segmentation mask, the fusion's masked points are used instead.
 """
 from __future__ import annotations
@@ -9,11 +10,12 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
+from services.core.support import fit_support_plane
+
 #: Points within this distance of the support plane belong to it (m) [choice: about 3x the depth
 #: noise of a D435 at 0.5 m, so the table's noise band is removed whole].
 SUPPORT_DISTANCE_M = 0.004
-#: RANSAC of the plane: points per hypothesis and iterations (open3d's defaults would be too slow).
-PLANE_RANSAC_N, PLANE_ITERATIONS = 3, 200
+UP_BASE = np.array([0.0, 0.0, 1.0])
 #: Two object points closer than this are one object (m) [choice: 3 fusion voxels, 6 mm; gaps
 #: between separate objects are wider than that in a tidy tabletop scene].
 CLUSTER_EPS_M = 0.006
@@ -31,14 +33,11 @@ def object_points_near(points_base: np.ndarray, point_base: np.ndarray) -> np.nd
     points = np.asarray(points_base, dtype=np.float64)
     if len(points) < CLUSTER_MIN_POINTS:
         raise ObjectCloudError(f"the scene cloud has {len(points)} points; nothing to cluster")
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    o3d.utility.random.seed(0)  # the same cloud gives the same plane
-    (a, b, c, d), _ = cloud.segment_plane(SUPPORT_DISTANCE_M, PLANE_RANSAC_N, PLANE_ITERATIONS)
-    normal = np.array([a, b, c])
-    if normal[2] < 0:  # the side of the plane the objects stand on is +z of B
-        normal, d = -normal, -d
-    height = points @ normal + d
-    above = points[height > SUPPORT_DISTANCE_M]
+    # The fused cloud is already a crop around the point (fusion.CROP_RADIUS_M): all of it is searched.
+    support = fit_support_plane(points, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE, near_point=point_base)
+    if support is None:
+        raise ObjectCloudError("no support plane under the selected point")
+    above = points[support.height_m(points) > SUPPORT_DISTANCE_M]
     if len(above) < CLUSTER_MIN_POINTS:
         raise ObjectCloudError("nothing stands on the support near the selected point (a flat object needs its mask)")
     labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above)).cluster_dbscan(

@@ -66,7 +66,7 @@ def test_no_support_plane_when_none_faces_the_camera():
     v, u = np.mgrid[0:H, 0:W]
     depth = (0.4 + 0.3 * np.sin(u / 15.0) * np.cos(v / 17.0) * 0.1 + 0.001 * u).astype(np.float32)
     geo = g.analyze_depth(depth, K.matrix())
-    assert geo.plane is None or geo.plane.inlier_share >= g.PLANE_MIN_SHARE
+    assert geo.plane is None or geo.plane.inlier_fraction >= g.PLANE_FIT.min_fraction
 
 
 def test_depth_jumps_and_holes_at_them():

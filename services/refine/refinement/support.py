@@ -22,8 +22,10 @@ UP_BASE = np.array([0.0, 0.0, 1.0])
 
 
 def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
-    """The plane (in B) the object stands on: the scene's largest upward plane, with the object above it."""
-    plane = fit_support_plane(scene, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE) if len(scene) else None
+    """The plane (in B) the object stands on: the scene's largest upward plane not above the object's
+    centre, with the object above it."""
+    plane = fit_support_plane(scene, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE, near_point=obj.mean(axis=0)) \
+        if len(scene) else None
     if plane is None or np.median(plane.height_m(obj)) <= SUPPORT_DISTANCE_M:
         return None
     return plane

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import open3d as o3d
+
+from services.core.support import PlaneFitParams, SupportPlane, fit_support_plane
 
 # --- noise ---------------------------------------------------------------------------------------
 #: Window (px) of the local mean a pixel's noise is measured against; the stereo law sigma = a z^2
@@ -40,13 +41,13 @@ FILL_ITERATIONS = 2         # each pass fills holes up to about 2 px deep from t
 FILL_MIN_SUPPORT = 0.25     # share of valid weight a hole pixel needs around it to be filled
 
 # --- the support plane ---------------------------------------------------------------------------
-PLANE_SUBSAMPLE_PX = 4      # RANSAC on every 4th pixel each way: 19 k points at 640x480, plenty for one plane
+PLANE_SUBSAMPLE_PX = 4      # the fit takes every 4th pixel each way: 19 k points at 640x480, plenty for one plane
 PLANE_MIN_DISTANCE_M = 0.002  # RANSAC inlier distance floor ...
 PLANE_SIGMAS = 3.0          # ... or 3 sigma of the noise at the scene's median depth
-PLANE_RANSAC_ITERATIONS = 300
-PLANE_MIN_SHARE = 0.10      # a support plane holds at least 10 % of the valid points (else: no support)
-PLANE_MAX_TILT_RAD = np.radians(30.0)  # with a camera pose: the support's normal within 30 deg of base +z
-PLANE_CANDIDATES = 3        # planes tried, largest first, until one is horizontal (with a pose)
+#: The whole frame is searched (not a crop around a click), where the table may hold a smaller share:
+#: 300 RANSAC iterations [choice]; a steep or badly calibrated real view still finds its table
+#: with 30 deg of tilt allowed from base +z [choice], given a camera pose. 10 % and 3 planes: the defaults.
+PLANE_FIT = PlaneFitParams(max_points=20_000, ransac_iterations=300, max_tilt_deg=30.0)
 #: A pixel is on the support when within the larger of these of the plane, above it beyond:
 HEIGHT_MIN_M = 0.006        # 6 mm: a phone lying flat (7-9 mm) still stands out of a clean D435 frame
 HEIGHT_SIGMAS = 4.0         # 4 sigma of the noise at that pixel's depth
@@ -63,15 +64,6 @@ CREASE_MIN = 0.5
 #: threshold rises to it when the frame is noisier than the floor above allows for.
 CREASE_NOISE_QUANTILE = 0.999
 CREASE_MIN_FLAT_PX = 500    # support pixels needed to measure that quantile
-
-
-@dataclass(frozen=True)
-class SupportPlane:
-    """n . p + d = 0 in C with unit n pointing to the camera's side (d > 0): height = n . p + d."""
-
-    normal: np.ndarray       # (3,)
-    offset_m: float
-    inlier_share: float      # share of the valid sampled points within the RANSAC distance
 
 
 @dataclass(frozen=True)
@@ -154,32 +146,14 @@ def depth_jumps(depth_m: np.ndarray, valid: np.ndarray, noise_coeff: float) -> n
     return jump
 
 
-def fit_support_plane(points_cam: np.ndarray, valid: np.ndarray, distance_m: float,
-                      T_base_cam: np.ndarray | None = None, seed: int = 0) -> SupportPlane | None:
-    """The largest plane (RANSAC) that faces the camera and, given the camera pose, is horizontal."""
+def image_support_plane(points_cam: np.ndarray, valid: np.ndarray, distance_m: float,
+                        T_base_cam: np.ndarray | None = None, seed: int = 0) -> SupportPlane | None:
+    """The support plane of a depth image ((H, W, 3) points in C, valid mask): the core fit on a
+    PLANE_SUBSAMPLE_PX pixel grid, facing the camera and, given the camera pose, facing base +z."""
     sub = (slice(None, None, PLANE_SUBSAMPLE_PX), slice(None, None, PLANE_SUBSAMPLE_PX))
-    pts = points_cam[sub][valid[sub]].astype(np.float64)
-    n_total = len(pts)
-    if n_total < 100:
-        return None
-    o3d.utility.random.seed(seed)      # RANSAC draws: the same frame gives the same plane
-    for _ in range(PLANE_CANDIDATES):
-        if len(pts) < PLANE_MIN_SHARE * n_total:
-            return None
-        cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        model, inliers = cloud.segment_plane(distance_m, 3, PLANE_RANSAC_ITERATIONS)
-        share = len(inliers) / n_total
-        if share < PLANE_MIN_SHARE:
-            return None
-        n, d = np.asarray(model[:3], dtype=np.float64), float(model[3])
-        n_norm = np.linalg.norm(n)
-        n, d = n / n_norm, d / n_norm
-        if d < 0:                      # the camera (the origin of C) on the positive side
-            n, d = -n, -d
-        if T_base_cam is None or (T_base_cam[:3, :3] @ n)[2] >= np.cos(PLANE_MAX_TILT_RAD):
-            return SupportPlane(normal=n, offset_m=d, inlier_share=share)
-        pts = np.delete(pts, inliers, axis=0)  # a wall or a box side: try the next largest plane
-    return None
+    up_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)[2, :3]   # base z in C
+    return fit_support_plane(points_cam[sub][valid[sub]], distance_m=distance_m, up=up_cam,
+                             params=PLANE_FIT, seed=seed)
 
 
 def concave_creases(depth_m: np.ndarray, valid: np.ndarray, K: np.ndarray, noise_coeff: float,
@@ -228,7 +202,7 @@ def analyze_depth(depth_m: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | N
     points = np.where(valid[..., None], cv2.depthTo3d(depth, Kf)[..., :3], 0).astype(np.float32)
     z_ref = float(np.median(depth[valid])) if valid.any() else 1.0
     plane_distance = max(PLANE_MIN_DISTANCE_M, PLANE_SIGMAS * a * z_ref * z_ref)
-    plane = fit_support_plane(points, valid, plane_distance, T_base_cam)
+    plane = image_support_plane(points, valid, plane_distance, T_base_cam)
     sigma = np.maximum(a * depth * depth, SIGMA_FLOOR_M)
     if plane is not None:
         height = np.where(valid, points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m), 0)
