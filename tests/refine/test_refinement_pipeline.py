@@ -298,3 +298,23 @@ def test_random_clouds_and_poses_never_crash(n, log_scale, offset, quaternion, f
     assert np.isfinite(R).all()
     np.testing.assert_allclose(R[:3, :3].T @ R[:3, :3], np.eye(3), atol=1e-9)
     assert tuple(r.stage_poses) == STAGES
+
+
+def test_the_approach_sweep_counts_what_the_gripper_passes_on_its_way_in():
+    # A neighbour's overhang 5 cm behind the +x finger's path (beside the housing): no collision at
+    # the pose, one on the straight approach (the detector's swept check, services/core/collision.py).
+    case = box_top_down(size=(0.05, 0.04, 0.05), tips_below_top_m=0.03)
+    T = case.T
+    outer_x = G.stroke_m / 2 + G.finger_thickness_m - 0.002
+    behind_G = np.column_stack([np.full(20, outer_x), np.linspace(-0.01, 0.01, 20),
+                                np.full(20, -G.palm_z_m - 0.05)])
+    overhang = behind_G @ T[:3, :3].T + T[:3, 3]
+    assert collision_points(T, overhang) == 0
+    assert collision_points(T, overhang, sweep_m=0.1) == 20
+    scene = np.concatenate([case.scene, overhang])
+    at_pose = refine_grasp(T, case.obj, scene)
+    swept = refine_grasp(T, case.obj, scene, approach_sweep_m=0.1)
+    assert at_pose.collision_points == 0 and W.COLLISION not in at_pose.warnings
+    assert swept.collision_points == 20 and W.COLLISION in swept.warnings   # no stage's approach is clear
+    with pytest.raises(RefinementInputError, match="approach_sweep_m"):
+        refine_grasp(T, case.obj, scene, approach_sweep_m=-0.1)

@@ -30,7 +30,7 @@ from .depth import refine_depth
 from .direction import refine_direction
 from .finetune import FinetuneResult, QualityReport, finetune, pose_in_plane, reports
 from .geometry import to_frame
-from .inputs import check_camera_mask, check_points, validate
+from .inputs import RefinementInputError, check_camera_mask, check_points, validate
 from .params import MAX_GRASP_TO_OBJECT_M, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, SUPPORT_TOLERANCE_M
 from .result import RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
@@ -41,7 +41,7 @@ W = RefinementWarning
 
 def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray,
                  scene_points_base: np.ndarray | None = None, silhouette: CameraMask | None = None, *,
-                 gripper: Gripper2F85 = GRIPPER) -> RefinementResult:
+                 gripper: Gripper2F85 = GRIPPER, approach_sweep_m: float = 0.0) -> RefinementResult:
     """Refine a grasp (dissertation chapter 6).
 
     T_base_grasp: (4, 4) initial T_base_gripper (G: z approach, x closing, y along the finger width),
@@ -50,6 +50,9 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     scene_points_base: (M, 3) the scene (table, neighbours; may include the object), or None.
     silhouette: a segmentation mask with its camera model, used instead of the cloud silhouette
         (Algorithm 6.1) for the quality finetuning, as for thin objects in path b1.
+    approach_sweep_m: the straight last stretch of the approach (the execution's pre-grasp distance,
+        0.1 m in diss. 7.2). The collision count and the back-off to a clear stage then include the
+        space the boxes sweep along it, as the detector's check does; 0 checks the boxes at the pose.
 
     Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose with
     no object near it comes back unchanged with the warning ``far_from_object``.
@@ -64,6 +67,8 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t
 
     with timed("validate"):
+        if not (isinstance(approach_sweep_m, (int, float)) and np.isfinite(approach_sweep_m) and approach_sweep_m >= 0):
+            raise RefinementInputError("approach_sweep_m", f"must be a finite length >= 0, got {approach_sweep_m!r}")
         inputs = validate(T_base_grasp, object_points_base, scene_points_base, silhouette)
         obj, scene, mask = inputs.object_points_base, inputs.scene_points_base, inputs.silhouette
     with timed("support"):
@@ -126,18 +131,18 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     with timed("final_tuning"):
         final: CoarseResult = adjust(T_fine, obj, obstacles, gripper)
         T_final, q_after, kept = final.T_base_grasp, None, True
-        n_collide = collision_points(T_final, colliders, gripper)
+        n_collide = collision_points(T_final, colliders, gripper, approach_sweep_m)
         if sil is not None:
             q_after, q_fine = _plane_reports(sil, [T_final, T_fine], gripper)
             if fine is not None and q_after is not None and q_fine is not None and q_after.score < q_fine.score - 1e-9:
-                n_fine = collision_points(T_fine, colliders, gripper)
+                n_fine = collision_points(T_fine, colliders, gripper, approach_sweep_m)
                 if n_collide >= n_fine:  # lower score, no collision removed: keep the finetuned pose
                     T_final, q_after, n_collide, kept = T_fine, q_fine, n_fine, False
         poses = {"initial": T0, "direction": direction.T_base_grasp, "coarse": coarse.T_base_grasp,
                  "depth": T_depth, "finetune": T_fine, "final": T_final}
 
         def clear(T: np.ndarray) -> bool:
-            return collision_points(T, colliders, gripper) == 0 and \
+            return collision_points(T, colliders, gripper, approach_sweep_m) == 0 and \
                 below_support_m(T, support, gripper) <= SUPPORT_TOLERANCE_M
 
         if not clear(T_final):
@@ -174,9 +179,12 @@ def default_top_down_grasp(object_points_base: np.ndarray, *, silhouette: Camera
     return _top_down(obj, mask, gripper)
 
 
-def collision_points(T_base_grasp: np.ndarray, points_base: np.ndarray, gripper: Gripper2F85 = GRIPPER) -> int:
-    """Points inside the pose's finger (open), housing and forearm boxes (the boxes of Fig. 7.3)."""
-    return int(count_points_in_boxes(T_base_grasp, points_base, gripper_boxes(gripper=gripper))[0])
+def collision_points(T_base_grasp: np.ndarray, points_base: np.ndarray, gripper: Gripper2F85 = GRIPPER,
+                     sweep_m: float = 0.0) -> int:
+    """Points inside the pose's finger (open), housing and forearm boxes (the boxes of Fig. 7.3),
+    swept back ``sweep_m`` along the approach."""
+    boxes = gripper_boxes(gripper=gripper, sweep_m=sweep_m)
+    return int(count_points_in_boxes(T_base_grasp, points_base, boxes)[0])
 
 
 def _top_down(obj: np.ndarray, mask: CameraMask | None, gripper: Gripper2F85) -> np.ndarray:
