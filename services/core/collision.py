@@ -163,7 +163,18 @@ def points_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: Grip
     if k == 0 or n == 0:
         empty = np.zeros(0, np.int64)
         return Hits(empty, empty, empty, k, b, n)
-    tree = cKDTree(P) if k * n > KD_TREE_MIN_PAIRS else None
+    if k * n <= KD_TREE_MIN_PAIRS:
+        # Few pairs: every point moved into every pose's G once; the boxes' common bounds drop most.
+        p_G = (P[None] - t[:, None]) @ R                                  # R^T (p - t), (K, N, 3)
+        pose, idx = np.nonzero(_inside(p_G, boxes.lo.min(1)[:, None], boxes.hi.max(1)[:, None]))
+        q = p_G[pose, idx]
+        found = []
+        for box in range(b):
+            inside = _inside(q, boxes.lo[pose, box], boxes.hi[pose, box])
+            found.append((pose[inside], np.full(int(inside.sum()), box), idx[inside]))
+        return _hits(found, k, b, n)
+    # Many pairs: a KD-tree hands each pose's pieces of a box the points near them.
+    tree = cKDTree(P)
     found = []
     done = np.zeros(k, bool)
     for box in range(b):
@@ -171,32 +182,33 @@ def points_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: Grip
         if len(todo) == 0:
             break
         lo, hi = boxes.lo[:, box], boxes.hi[:, box]
-        pose, idx = _candidates(R, t, P, lo, hi, todo) if tree is None else _kd_candidates(R, t, P, tree, lo, hi, todo)
+        pose, idx = _kd_candidates(R, t, P, tree, lo, hi, todo)
         # The exact test, in G: R^T (p - t) inside [lo, hi].
-        p_G = np.einsum("nji,nj->ni", R[pose], P[idx] - t[pose])
-        inside = np.all((p_G >= lo[pose]) & (p_G <= hi[pose]), axis=1)
-        pose, idx = pose[inside], idx[inside]
-        if tree is not None:                            # the pieces' balls overlap: each point once
-            pair = np.unique(pose * n + idx)
-            pose, idx = pair // n, pair % n
+        inside = _inside(np.einsum("nji,nj->ni", R[pose], P[idx] - t[pose]), lo[pose], hi[pose])
+        pair = np.unique(pose[inside] * n + idx[inside])                 # the pieces' balls overlap
+        pose, idx = pair // n, pair % n
         found.append((pose, np.full(len(pose), box), idx))
         done[pose] = True
-    pose, box_idx, idx = (np.concatenate(a).astype(np.int64) for a in zip(*found))
-    return Hits(pose, box_idx, idx, k, b, n)
+    return _hits(found, k, b, n)
 
 
-def _candidates(R, t, P, lo, hi, todo):
-    """(pose, point) pairs to test exactly: every point of the box's enclosing ball, for each pose."""
-    centre = np.einsum("kij,kj->ki", R[todo], (lo[todo] + hi[todo]) / 2) + t[todo]
-    radius = np.linalg.norm(hi[todo] - lo[todo], axis=1) / 2 * (1 + 1e-9) + 1e-12
-    d2 = ((P[None] - centre[:, None]) ** 2).sum(-1)
-    pose, idx = np.nonzero(d2 <= radius[:, None] ** 2)
-    return todo[pose], idx
+def _hits(found: list[tuple[np.ndarray, np.ndarray, np.ndarray]], k: int, b: int, n: int) -> Hits:
+    pose, box, idx = (np.concatenate(a).astype(np.int64) for a in zip(*found))
+    return Hits(pose, box, idx, k, b, n)
+
+
+def _inside(p_G: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The one box test: points (..., D) in G inside [lo, hi] (broadcast), faces included.
+    Axis by axis: a reduction over a last axis of 3 costs numpy six times as much."""
+    inside = (p_G[..., 0] >= lo[..., 0]) & (p_G[..., 0] <= hi[..., 0])
+    for a in range(1, p_G.shape[-1]):
+        inside &= (p_G[..., a] >= lo[..., a]) & (p_G[..., a] <= hi[..., a])
+    return inside
 
 
 def _kd_candidates(R, t, P, tree, lo, hi, todo):
-    """The same pairs by KD-tree: the points in the enclosing balls of the box's pieces (at most
-    SUB_BOX_M long, so each ball is tight).
+    """(pose, point) pairs to test exactly: the points in the enclosing balls of the box's pieces (at
+    most SUB_BOX_M long, so each ball is tight).
 
     Every pose's box is cut into the same number of pieces per axis; their size may differ by pose
     (a closing region as wide as each pose's opening)."""
@@ -226,3 +238,31 @@ def any_point_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: G
 def count_points_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: GripperBoxes) -> np.ndarray:
     """(K,) how many points lie inside at least one of the boxes at each pose."""
     return points_in_boxes(T_frame_gripper, points, boxes).count()
+
+
+def count_points_in_shifted_boxes(points_G: np.ndarray, boxes: GripperBoxes, shifts_m: np.ndarray,
+                                  axis: int = 1) -> np.ndarray:
+    """(S,) points inside at least one of the boxes (one set) after the gripper moves by each shift
+    along its own ``axis`` (a point's coordinate in the moved G is the old one minus the shift).
+
+    The y change of the coarse adjustment (sec. 6.2) asks this of one pose with the points already
+    in its G: one test of the few points near the boxes, no pose per shift."""
+    if len(boxes) != 1:
+        raise ValueError(f"one set of boxes, got {len(boxes)}")
+    shifts = np.asarray(shifts_m, float).reshape(-1)
+    lo, hi = boxes.lo[0], boxes.hi[0]                              # (B, 3)
+    P = np.asarray(points_G, float).reshape(-1, 3)
+    other = [a for a in range(3) if a != axis]
+    # Across the other two axes the shift changes nothing; along ``axis`` a point p is inside at
+    # shift s when lo <= p - s <= hi, i.e. s in [p - hi, p - lo].
+    reach_lo, reach_hi = lo.min(0), hi.max(0)                      # every box over the whole shift range
+    reach_lo[axis] += min(shifts.min(initial=0.0), 0.0)
+    reach_hi[axis] += max(shifts.max(initial=0.0), 0.0)
+    P = P[_inside(P, reach_lo, reach_hi)]                          # most points: far from every box
+    point, box = np.nonzero(_inside(P[:, None, other], lo[:, other], hi[:, other]))
+    s_lo, s_hi = P[point, axis] - hi[box, axis], P[point, axis] - lo[box, axis]
+    inside = np.zeros((len(shifts), len(P)), bool)
+    for b in range(len(lo)):                                       # a point in two boxes counts once
+        m = box == b
+        inside[:, point[m]] |= (shifts[:, None] >= s_lo[m]) & (shifts[:, None] <= s_hi[m])
+    return inside.sum(1)

@@ -156,3 +156,19 @@ def test_bad_boxes_and_poses_are_refused():
         any_point_in_boxes(np.eye(3), np.zeros((1, 3)), gripper_boxes())
     with pytest.raises(ValueError, match="box sets"):
         any_point_in_boxes(np.stack([np.eye(4)] * 3), np.zeros((1, 3)), gripper_boxes([0.01, 0.02]))
+
+
+def test_shifted_boxes_count_as_the_poses_moved_by_the_shift():
+    # The coarse adjustment's y change: one pose, its G shifted along y, equals a batch of moved poses.
+    rng = np.random.default_rng(7)
+    points_G = rng.uniform((-0.07, -0.06, -0.4), (0.07, 0.06, 0.06), (3000, 3))
+    boxes = gripper_boxes(0.04)
+    dy = np.arange(-22, 23) * 0.001
+    moved = np.tile(np.eye(4), (len(dy), 1, 1))
+    moved[:, 1, 3] = dy
+    shifted = collision.count_points_in_shifted_boxes(points_G, boxes, dy)
+    np.testing.assert_array_equal(shifted, count_points_in_boxes(moved, points_G, boxes))
+    assert shifted.min() < shifted.max()
+    along_x = collision.count_points_in_shifted_boxes(points_G, boxes, dy, axis=0)
+    moved[:, 1, 3], moved[:, 0, 3] = 0.0, dy
+    np.testing.assert_array_equal(along_x, count_points_in_boxes(moved, points_G, boxes))

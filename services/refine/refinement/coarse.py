@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.core.collision import GripperBoxes, count_points_in_boxes, gripper_boxes
+from services.core.collision import GripperBoxes, count_points_in_shifted_boxes, gripper_boxes
 from services.core.gripper import GRIPPER, Gripper2F85
 
 from .geometry import rot_z, to_frame, translation
@@ -119,22 +119,16 @@ def y_change(points_obstacle_G: np.ndarray, points_object_G: np.ndarray,
              gripper: Gripper2F85 = GRIPPER) -> tuple[float, int, int]:
     """(dy, obstacle points inside before, after) for the pose whose G the points are in."""
     boxes = gripper_boxes(gripper=gripper)
-    n = int(round(Y_SHIFT_MAX_M / Y_SHIFT_STEP_M))
-    dy = np.arange(-n, n + 1) * Y_SHIFT_STEP_M
-    shifted = np.tile(np.eye(4), (len(dy), 1, 1))               # G moved by dy along its y, in G
-    shifted[:, 1, 3] = dy
-    # Only points some shifted box can reach take part (most of the scene is far from the gripper).
-    lo = boxes.lo.min(axis=(0, 1)) - (0.0, Y_SHIFT_MAX_M, 0.0)
-    hi = boxes.hi.max(axis=(0, 1)) + (0.0, Y_SHIFT_MAX_M, 0.0)
-    points_obstacle_G = points_obstacle_G[np.all((points_obstacle_G >= lo) & (points_obstacle_G <= hi), axis=1)]
-    before = int(count_points_in_boxes(shifted[n], points_obstacle_G, boxes)[0])
+    before = int(count_points_in_shifted_boxes(points_obstacle_G, boxes, [0.0])[0])
     if before == 0:
         return 0.0, 0, 0
-    inside = count_points_in_boxes(shifted, points_obstacle_G, boxes)
+    n = int(round(Y_SHIFT_MAX_M / Y_SHIFT_STEP_M))
+    dy = np.arange(-n, n + 1) * Y_SHIFT_STEP_M
+    inside = count_points_in_shifted_boxes(points_obstacle_G, boxes, dy)
     # keep hold of the object: enough of its grasp-region points must stay in the region
     region = gripper.grasp_region()
-    held = count_points_in_boxes(shifted, points_object_G, GripperBoxes.shared([region.lo], [region.hi], ("grasp_region",)))
-    allowed = held >= Y_SHIFT_MIN_OBJECT_FRACTION * held[n]
+    held = count_points_in_shifted_boxes(points_object_G, GripperBoxes.shared([region.lo], [region.hi], ("grasp_region",)), dy)
+    allowed = held >= Y_SHIFT_MIN_OBJECT_FRACTION * held[n]            # dy[n] = 0: the pose itself
     cost = np.where(allowed, inside, np.iinfo(np.intp).max)
     best = np.flatnonzero(cost == cost.min())
     k = best[np.argmin(np.abs(dy[best]))]
