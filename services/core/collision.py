@@ -154,8 +154,8 @@ def points_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: Grip
                     first_hit: bool = False) -> Hits:
     """Which points lie inside which box at each pose (faces included).
 
-    With ``first_hit`` a pose is done at the first box found to hold a point: enough for
-    :func:`any_point_in_boxes`, not for counts."""
+    With ``first_hit`` a pose is done at the first box found to hold a point and a point may be
+    listed more than once: enough for :func:`any_point_in_boxes`, not for counts."""
     R, t = _poses(T_frame_gripper)
     boxes = boxes.for_poses(len(R))
     P = np.asarray(points, float).reshape(-1, 3)
@@ -185,8 +185,10 @@ def points_in_boxes(T_frame_gripper: np.ndarray, points: np.ndarray, boxes: Grip
         pose, idx = _kd_candidates(R, t, P, tree, lo, hi, todo)
         # The exact test, in G: R^T (p - t) inside [lo, hi].
         inside = _inside(np.einsum("nji,nj->ni", R[pose], P[idx] - t[pose]), lo[pose], hi[pose])
-        pair = np.unique(pose[inside] * n + idx[inside])                 # the pieces' balls overlap
-        pose, idx = pair // n, pair % n
+        pose, idx = pose[inside], idx[inside]
+        if not first_hit:                                   # the pieces' balls overlap: each point once
+            pair = np.unique(pose * n + idx)
+            pose, idx = pair // n, pair % n
         found.append((pose, np.full(len(pose), box), idx))
         done[pose] = True
     return _hits(found, k, b, n)
