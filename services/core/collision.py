@@ -31,8 +31,8 @@ SUB_BOX_M = 0.03
 tight, so a KD-tree hands few points to the exact test."""
 KD_TREE_MIN_PAIRS = 200_000
 """[choice] Pose-point pairs above which the points go into a KD-tree. Below it every point is
-moved into every pose's G and tested directly: building a tree on 20 k points costs about 5 ms
-(measured here), as much as the direct test of 10 poses, so one pose on a scene cloud (the
+moved into every pose's G and tested directly: a tree on 18 k points costs 3 to 7 ms to build
+(measured here), the direct test about 0.9 ms per pose on them, so one pose on a scene cloud (the
 refinement) never pays for a tree and thousands of poses (the detector) always do."""
 
 
@@ -121,7 +121,8 @@ def lowest_point_m(T_frame_gripper: np.ndarray, boxes: GripperBoxes, *,
 
 @dataclass(frozen=True)
 class Hits:
-    """The (pose, box, point) index triples with the point inside the box at the pose, each once."""
+    """The (pose, box, point) index triples with the point inside the box at the pose, each once
+    (a ``first_hit`` search may list one twice and stops at a pose's first box)."""
 
     pose: np.ndarray
     box: np.ndarray
@@ -223,7 +224,7 @@ def _kd_candidates(R, t, P, tree, lo, hi, todo):
     centres = (np.einsum("kij,ksj->ksi", R[todo], centres_G) + t[todo, None]).reshape(-1, 3)
     r = np.repeat(radius, len(grid))
     # Pieces whose ball misses the cloud's bounding box (most of a forearm up in the air) need no query.
-    near = np.flatnonzero(((centres >= P.min(0) - r[:, None]) & (centres <= P.max(0) + r[:, None])).all(1))
+    near = np.flatnonzero(_inside(centres, P.min(0) - r[:, None], P.max(0) + r[:, None]))
     if len(near) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     lists = tree.query_ball_point(centres[near], r[near])
@@ -255,8 +256,8 @@ def count_points_in_shifted_boxes(points_G: np.ndarray, boxes: GripperBoxes, shi
     lo, hi = boxes.lo[0], boxes.hi[0]                              # (B, 3)
     P = np.asarray(points_G, float).reshape(-1, 3)
     other = [a for a in range(3) if a != axis]
-    # Across the other two axes the shift changes nothing; along ``axis`` a point p is inside at
-    # shift s when lo <= p - s <= hi, i.e. s in [p - hi, p - lo].
+    # Across the other two axes the shift changes nothing; along ``axis`` the box test
+    # lo <= p - s <= hi reads s in [p - hi, p - lo]: one interval per point and box.
     reach_lo, reach_hi = lo.min(0), hi.max(0)                      # every box over the whole shift range
     reach_lo[axis] += min(shifts.min(initial=0.0), 0.0)
     reach_hi[axis] += max(shifts.max(initial=0.0), 0.0)
