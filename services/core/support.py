@@ -14,6 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+UP_BASE = np.array([0.0, 0.0, 1.0])
+"""The up direction in the base frame B (z up, DESIGN.md "Frames and units"): the gravity prior of a
+fit in B; in the camera frame it is ``T_base_cam[2, :3]``."""
+
 
 @dataclass(frozen=True)
 class PlaneFitParams:

@@ -10,12 +10,11 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from services.core.support import fit_support_plane
+from services.core.support import UP_BASE, fit_support_plane
 
 #: Points within this distance of the support plane belong to it (m) [choice: about 3x the depth
 #: noise of a D435 at 0.5 m, so the table's noise band is removed whole].
 SUPPORT_DISTANCE_M = 0.004
-UP_BASE = np.array([0.0, 0.0, 1.0])
 #: Two object points closer than this are one object (m) [choice: 3 fusion voxels, 6 mm; gaps
 #: between separate objects are wider than that in a tidy tabletop scene].
 CLUSTER_EPS_M = 0.006

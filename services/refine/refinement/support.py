@@ -14,11 +14,9 @@ from scipy import ndimage
 
 from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
-from services.core.support import SupportPlane, fit_support_plane
+from services.core.support import UP_BASE, SupportPlane, fit_support_plane
 
 from .params import SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
-
-UP_BASE = np.array([0.0, 0.0, 1.0])
 
 
 def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
