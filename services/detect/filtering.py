@@ -4,7 +4,8 @@ For each detected grasp: transform it to the robot base frame (eq. 5.4), take it
 vector - the z axis of the gripper frame, eq. (5.5) - and find its main category from z_d and, for
 the angled-down, side and angled-up main categories, its sub-category from y_d / x_d (Table 5.2,
 the Cartesian form of Table 5.1 through eqs. 5.1-5.3). Then, per category, drop the grasps outside
-that category's workspace limits and keep the one with the best score.
+that category's workspace limits and keep the one with the best score. The workspace limits are
+the arm's (``services/core/arm.py``: its box and reach), narrowed per category where measured.
 
 The object frame O of Fig. 5.3 is the base frame B translated to the selected point; directions are
 the same in both, so the categories are computed from directions in B.
@@ -21,9 +22,9 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA
+from services.core.arm import ArmDescription, WorkspaceBox
 from services.detect.detector import GraspCandidate
 
 # --- Table 5.1: the categories by zenith theta and azimuth phi (degrees) -----------------------------
@@ -137,60 +138,37 @@ def direction_vectors(T_base_grasp: np.ndarray) -> np.ndarray:
 # --- workspace limits -------------------------------------------------------------------------------------
 
 
-class WorkspaceBox(BaseModel):
-    """Positional limits of the grasp pose (the origin of G) in the base frame, and the arm's reach."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    x_m: tuple[float, float] = (0.1, 0.9)
-    y_m: tuple[float, float] = (-0.55, 0.55)
-    z_m: tuple[float, float] = (0.0, 0.7)
-    reach_m: float = Field(0.902, gt=0.0)
-    """Largest distance from the base origin [Kinova Gen3 data sheet: 902 mm reach]."""
-
-    @model_validator(mode="after")
-    def _ordered(self) -> "WorkspaceBox":
-        for name in ("x_m", "y_m", "z_m"):
-            lo, hi = getattr(self, name)
-            if not lo < hi:
-                raise ValueError(f"{name} must be (low, high) with low < high, got ({lo}, {hi})")
-        return self
-
-    def contains(self, positions_base: np.ndarray) -> np.ndarray:
-        p = np.atleast_2d(np.asarray(positions_base, float))
-        lo = np.array([self.x_m[0], self.y_m[0], self.z_m[0]])
-        hi = np.array([self.x_m[1], self.y_m[1], self.z_m[1]])
-        return np.all((p >= lo) & (p <= hi), axis=1) & (np.linalg.norm(p, axis=1) <= self.reach_m)
-
-
-class FilterConfig(BaseModel):
+@dataclass(frozen=True)
+class FilterConfig:
     """Per-category workspace limits (sec. 5.2) and the quality requirement.
 
-    Defaults: the box x 0.1-0.9 m, y -0.55-0.55 m, z 0-0.7 m is the tabletop in front of the arm
-    that the simulated world's arm accepts (``services.sim.world.MotionLimits``: a [choice] there
-    around its 0.7 x 1.0 m table centred 0.5 m ahead), and the reach is the Kinova Gen3's. The
-    dissertation measured a separate box per category with the gripper's orientation fixed; no such
-    measurement exists for this arm yet, so every category starts from the same box - set
-    ``per_category`` (label -> box, e.g. ``{"side-I": {...}}``) from measurements on the real arm.
+    Every grasp must lie within the arm's workspace box and reach (the ``ArmDescription`` passed to
+    :func:`filter_grasps`). The dissertation measured a separate box per category with the
+    gripper's orientation fixed; no such measurement exists for this arm yet, so no category is
+    narrowed by default - set ``per_category`` (label -> box in B, e.g. ``{"side-I": {"lo_m":
+    [...], "hi_m": [...]}}``) from measurements on the real arm; a grasp must then lie in both.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    default_workspace: WorkspaceBox = WorkspaceBox()
-    per_category: dict[str, WorkspaceBox] = Field(default_factory=dict)
-    min_score: float = Field(0.0, ge=0.0, le=1.0)
+    per_category: dict[str, WorkspaceBox] = field(default_factory=dict)
+    """[diss. 5.2] category label -> the box its grasps must also lie in (base frame B, m)."""
+    min_score: float = 0.0
     """Grasps scoring below this are dropped (sec. 5.2: "do not meet the quality requirement");
     [choice] 0: Algorithm 5.1 itself only keeps the best per category."""
 
-    @model_validator(mode="after")
-    def _known_labels(self) -> "FilterConfig":
+    def __post_init__(self) -> None:
         unknown = sorted(set(self.per_category) - set(CATEGORY_LABELS))
         if unknown:
             raise ValueError(f"per_category has unknown category labels {unknown}; known: {', '.join(CATEGORY_LABELS)}")
-        return self
+        if not all(isinstance(box, WorkspaceBox) for box in self.per_category.values()):
+            raise ValueError("per_category values must be WorkspaceBox (lo_m, hi_m)")
+        if not 0.0 <= self.min_score <= 1.0:
+            raise ValueError(f"min_score must be in [0, 1], got {self.min_score!r}")
 
-    def workspace(self, label: str) -> WorkspaceBox:
-        return self.per_category.get(label, self.default_workspace)
+    def allowed(self, label: str, positions_base_m: np.ndarray, arm: ArmDescription) -> np.ndarray:
+        """(N,) whether grasps of category ``label`` at these positions of G may be kept."""
+        ok = arm.reachable(positions_base_m)
+        box = self.per_category.get(label)
+        return ok if box is None else ok & box.contains(positions_base_m)
 
 
 # --- Algorithm 5.1 --------------------------------------------------------------------------------------
@@ -235,14 +213,15 @@ class FilterResult:
 
 
 def filter_grasps(candidates: Sequence[GraspCandidate], T_base_cam: np.ndarray,
-                  config: FilterConfig = FilterConfig()) -> FilterResult:
-    """Algorithm 5.1 on grasps detected in the camera frame of a frame taken at ``T_base_cam``."""
+                  config: FilterConfig = FilterConfig(), arm: ArmDescription = ArmDescription()) -> FilterResult:
+    """Algorithm 5.1 on grasps detected in the camera frame of a frame taken at ``T_base_cam``,
+    within ``arm``'s workspace."""
     if len(candidates) == 0:
         return FilterResult(best=[])
     T_cam = np.stack([c.T_cam_gripper for c in candidates])
     T_base = grasps_to_base(T_cam, T_base_cam)                                     # lines 1-2, eq. (5.4)
     main, sub = categorize(direction_vectors(T_base))                              # lines 3-6
-    return _select(candidates, T_base, FRAME_BASE, main, sub, config, with_base=True)
+    return _select(candidates, T_base, FRAME_BASE, main, sub, config, arm)
 
 
 def filter_grasps_without_base(candidates: Sequence[GraspCandidate], up_cam: np.ndarray,
@@ -257,13 +236,14 @@ def filter_grasps_without_base(candidates: Sequence[GraspCandidate], up_cam: np.
     up = np.asarray(up_cam, float) / np.linalg.norm(up_cam)
     main = main_category(direction_vectors(T_cam) @ up)
     sub = np.full(len(candidates), None, dtype=object)
-    return _select(candidates, T_cam, FRAME_CAMERA, main, sub, config, with_base=False)
+    return _select(candidates, T_cam, FRAME_CAMERA, main, sub, config, None)
 
 
 def _select(candidates: Sequence[GraspCandidate], T_frame: np.ndarray, frame: str, main: np.ndarray,
-            sub: np.ndarray, config: FilterConfig, *, with_base: bool) -> FilterResult:
+            sub: np.ndarray, config: FilterConfig, arm: ArmDescription | None) -> FilterResult:
     """Algorithm 5.1 lines 8-11: per category, drop poses outside its workspace, keep the best.
-    Without a base frame there are no sub-categories to require and no workspace to check."""
+    Without a base frame (``arm`` None) there are no sub-categories to require and no workspace to check."""
+    with_base = arm is not None
     d = direction_vectors(T_frame)
     categorized = [CategorizedGrasp(T_frame[i], frame, c.width_m, c.score, d[i], main[i], sub[i], c)
                    for i, c in enumerate(candidates)
@@ -272,7 +252,7 @@ def _select(candidates: Sequence[GraspCandidate], T_frame: np.ndarray, frame: st
     best: dict[str, CategorizedGrasp] = {}
     outside = low = 0
     for g in categorized:
-        if with_base and not config.workspace(g.category).contains(g.T_frame_gripper[:3, 3])[0]:
+        if with_base and not config.allowed(g.category, g.T_frame_gripper[:3, 3], arm)[0]:
             outside += 1
             continue
         if g.score < config.min_score:

@@ -21,11 +21,12 @@ from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteReq
                             TeleopInput, ViewRequest)
 from services.common.config import ServiceConfig
 from services.common.service import Service
-from services.motion.arm import ArmClient
-from services.motion.assisted import AssistedInputError, pregrasp_target
-from services.motion.execution import ExecutionParams, execute_grasp
-from services.motion.teleop import AssistSession, state_message
+from services.core.arm import ArmDescription
+from services.core.execution import execute_grasp
 from services.core.frames import RGBD
+from services.motion.arm import STATE_SILENCE_S, ArmClient
+from services.motion.assisted import AssistedInputError, pregrasp_target
+from services.motion.teleop import AssistSession, state_message
 
 
 class ViewPose(Struct):
@@ -42,13 +43,16 @@ class MotionConfig(ServiceConfig):
     ], min_length=1)
     """The predefined view poses for scanning (T_base_gripper), sec. 7.1."""
     view_speed_mps: float = Field(0.25, gt=0, le=0.5)
+    arm: ArmDescription = Field(default_factory=ArmDescription)
+    """The arm: workspace, limits, and the heights, speeds and waits of grasp execution."""
+    state_silence_s: float = Field(STATE_SILENCE_S, gt=0, le=10)
+    """No arm state for this long while waiting on the arm: the driver or the link is gone."""
 
 
 class Motion:
-    def __init__(self, service: Service, config: MotionConfig, params: ExecutionParams = ExecutionParams()) -> None:
+    def __init__(self, service: Service, config: MotionConfig) -> None:
         self.service = service
         self.config = config
-        self.params = params
         self.arm: ArmClient | None = None
         self._busy = threading.Lock()
         self._stop = threading.Event()
@@ -64,7 +68,7 @@ class Motion:
         self._assist_thread: threading.Thread | None = None
 
     def _follow_arm(self, service: Service) -> None:
-        self.arm = ArmClient(service.session, self.config.robot)
+        self.arm = ArmClient(service.session, self.config.robot, self.config.arm, self.config.state_silence_s)
         service.session.declare_subscriber(keys.MOTION_TELEOP.key(self.config.robot), self._on_teleop)
 
     def _finish(self, _: Service) -> None:
@@ -110,7 +114,8 @@ class Motion:
         if pose.parent != FRAME_BASE:
             raise BadRequest(f"the grasp must be in the {FRAME_BASE!r} frame, got {pose.parent!r}", field="grasp.pose.parent")
         with self._operation("execute"):
-            result = execute_grasp(self.arm, pose.matrix(), request.lift_m, request.hold_s, self._stop, self.params)
+            result = execute_grasp(self.arm, pose.matrix(), self.config.arm, self._stop, lift_m=request.lift_m,
+                                   hold_s=request.hold_s)
         return ExecuteReply(holding=result.holding, gripper_width_m=result.gripper_width_m, stages=result.stages)
 
     def view(self, request: ViewRequest) -> ArmState:
@@ -120,14 +125,15 @@ class Motion:
         v = self.config.view_poses[request.index]
         T = Pose(parent=FRAME_BASE, child=FRAME_GRIPPER, position_m=v.position_m, orientation_xyzw=v.orientation_xyzw).matrix()
         with self._operation(f"view {request.index}"):
-            return self.arm.move_to(T, self.config.view_speed_mps, self.params.move_timeout_s, self._stop)
+            return self.arm.move_to(T, self.config.view_speed_mps, self.config.arm.move_timeout_s, self._stop)
 
     def assist(self, request: AssistRequest) -> AssistState:
         """Start the assisted velocity control on the selected point; runs until ``motion/stop``."""
         frame = RGBD.from_message(request.frame)
         u, v = request.pixel_uv
         try:
-            target = pregrasp_target(u, v, frame.depth_m, frame.intrinsics.matrix(), frame.T_base_cam)
+            target = pregrasp_target(u, v, frame.depth_m, frame.intrinsics.matrix(), frame.T_base_cam,
+                                     distance_m=self.config.arm.pregrasp_distance_m)
         except AssistedInputError as exc:
             raise BadRequest(str(exc), field=exc.field) from None
         self._claim("assist")  # held by the session's thread until it ends

@@ -38,6 +38,7 @@ from services.common.config import ServiceConfig, add_settings_flags, add_zenoh_
 from services.common.main import settings_from_args
 from services.common.service import Service, stop_on_signals
 from services.common.watch import ServiceWatch
+from services.core.arm import ArmDescription
 from services.sim import world as sim_world
 from services.sim.camera import Frame
 from services.sim.objects import load_object_config
@@ -62,6 +63,8 @@ class SimConfig(ServiceConfig):
     """Services whose disappearance stops the arm: whoever commands it."""
     objects_config: Path | None = None
     """TOML file of user mesh objects (see services/sim/objects.py)."""
+    arm: ArmDescription = Field(default_factory=ArmDescription)
+    """The simulated arm: its workspace and limits, enforced on every command."""
 
 
 def intrinsics_message(frame: Frame) -> Intrinsics:
@@ -75,22 +78,13 @@ def frame_message(frame: Frame) -> RGBDFrame:
                      T_base_cam=Pose.from_matrix(frame.T_base_cam, FRAME_BASE, FRAME_CAMERA))
 
 
-def state_message(s: sim_world.ArmState) -> ArmState:
-    return ArmState(stamp_s=s.stamp_s, T_base_gripper=Pose.from_matrix(s.T_base_gripper, FRAME_BASE, FRAME_GRIPPER),
-                    T_base_gripper_cmd=Pose.from_matrix(s.T_base_gripper_cmd, FRAME_BASE, FRAME_GRIPPER),
-                    twist_base=tuple(float(v) for v in s.twist_base), mode=s.mode, moving=s.moving,
-                    at_limit=s.at_limit, protective_stop=s.protective_stop, gripper_width_m=max(0.0, s.gripper_width_m),
-                    gripper_width_cmd_m=max(0.0, s.gripper_width_cmd_m), gripper_force_n=s.gripper_force_n,
-                    gripper_moving=s.gripper_moving, object_detected=s.object_detected)
-
-
 class SimDriver:
     """The world, its physics thread, and the handlers of the three services."""
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         user = load_object_config(config.objects_config) if config.objects_config else {}
-        self.world = sim_world.SimWorld(user_objects=user)
+        self.world = sim_world.SimWorld(arm=config.arm, user_objects=user)
         self.world.reset(config.seed, config.objects)
         self.stopped = threading.Event()
         self._jobs: queue.Queue[tuple[Callable[[], object], Future]] = queue.Queue()
@@ -118,7 +112,7 @@ class SimDriver:
             # Catch up with the wall clock, at most 0.1 s at once (after a long render or a pause).
             self.world.step(min(now - last, 0.1))
             last = now
-            self.arm.put(state_message(self.world.arm_state()))
+            self.arm.put(self.world.arm_state())
             if frame_period and now >= next_frame:
                 self.camera.put(frame_message(self.world.capture(1)[0]))
                 next_frame = now + frame_period
@@ -178,7 +172,7 @@ class SimDriver:
                 self.world.gripper(self._gripper_target(cmd), cmd.force_n)
             elif isinstance(cmd, Stop):
                 self.world.stop()
-            return state_message(self.world.arm_state())
+            return self.world.arm_state()
 
         try:
             return ArmCommandReply(state=self.in_world(execute))

@@ -1,10 +1,12 @@
 """The grasp trial of dissertation sec. 8.3.1 (step 8), in the simulated world, and batches of trials.
 
-One trial: from the current scene (at rest), move to the pre-grasp pose, approach, close; right
-after closing measure the object's movement with its virtual localization card (planar
-translation of the card centre, rotation of the card about the vertical, tilt = the largest
-elevation of the card's corners); lift and hold for 3 s in all; success ("measured") if the
-object is still held. A measured success is "observed unstable" when the object slipped or turned
+One trial: from the current scene (at rest), the robot's own grasp execution
+(``services/core/execution.py``, the sequence the motion service runs, here in process through
+``services/sim/driver.py``): pre-grasp, approach, close; right after closing measure the object's
+movement with its virtual localization card (planar translation of the card centre, rotation of
+the card about the vertical, tilt = the largest elevation of the card's corners); lift and hold for
+3 s; success ("measured") if the object is still held. Heights, speeds and waits are the world's
+arm description (``world.arm``). A measured success is "observed unstable" when the object slipped or turned
 in the hand during the lift by more than the thresholds below; the dissertation recorded such
 grasps as observed failures (Fig. 8.12).
 """
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -20,21 +23,20 @@ from typing import Iterable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from schemas.driver import ArmState
+from schemas.errors import CallTimeout, Unsafe
+from services.core.execution import execute_grasp
 from services.core.gripper import GRIPPER
+from services.sim.driver import SimArmDriver
 from services.sim.world import TABLE_TOP_Z_M, CommandError, ObjectState, SimWorld
 
 
 @dataclass(frozen=True)
 class TrialConfig:
-    pregrasp_offset_m: float = 0.10      # [choice] pre-grasp stands this far back along the approach
-    transit_height_m: float = 0.25       # [choice] moves to the pre-grasp pass this high over the table
-    transit_speed_mps: float = 0.4       # [choice]
-    approach_speed_mps: float = 0.1      # [choice] slow enough not to shove what it touches
-    lift_height_m: float = 0.10          # [choice] as in DESIGN.md's measured experiment
-    lift_speed_mps: float = 0.1          # [choice]
-    lift_total_s: float = 3.0            # [diss. 8.3.1 step 8] lift for 3 s
-    settle_after_close_s: float = 0.2    # [choice] let contacts settle before measuring
-    close_timeout_s: float = 3.0
+    """What the trial measures; how the grasp is executed is the world's arm description."""
+
+    hold_s: float = 3.0                  # [diss. 8.3.1 step 8] "the robot lifts the object for 3 seconds":
+                                         # held up 3 s after the lift
     held_min_rise_m: float = 0.05        # [choice] held = rose at least half the lift and touches a finger
     slip_limit_m: float = 0.010          # [choice] observed unstable: moved > 10 mm in the hand ...
     turn_limit_rad: float = float(np.radians(10.0))  # [choice] ... or turned > 10 deg in the hand
@@ -53,7 +55,8 @@ class TrialResult:
     rotation_rad: float                             # card rotation about the vertical, after closing
     tilt_m: float                                   # largest card corner elevation, after closing
     width_after_close_m: float                      # 0 = closed on nothing
-    collision: bool                                 # the arm hit something and made a protective stop
+    collision: bool                                 # the execution stopped short: the arm hit something (a
+                                                    # protective stop) or was held off its target
     success: bool                                   # measured: still held after the 3 s lift
     slip_m: float                                   # travel in the hand during the lift, at the contact centre
     turn_rad: float                                 # object rotation in the gripper frame during the lift
@@ -105,7 +108,7 @@ def card_motion(before: np.ndarray, after: np.ndarray) -> tuple[float, float, fl
 
 
 def _T_gripper_obj(world: SimWorld, obj_index: int) -> np.ndarray:
-    T_bg = world.arm_state().T_base_gripper
+    T_bg = world.arm_state().T_base_gripper.matrix()
     T_bo = world.ground_truth()[obj_index].T_base_obj
     return np.linalg.inv(T_bg) @ T_bo
 
@@ -114,56 +117,40 @@ def run_trial(world: SimWorld, T_base_gripper: np.ndarray | None = None, width_m
               obj_index: int = 0, cfg: TrialConfig = TrialConfig(), seed: int | None = None) -> TrialResult:
     """Run sec. 8.3's trial on the world's current scene (reset it first) against object ``obj_index``.
 
-    Raises CommandError, before anything moves, when the grasp or its pre-grasp cannot be reached.
+    Raises CommandError, before anything moves, when the grasp, a waypoint or the opening cannot be reached.
     """
     wall0, sim0 = time.perf_counter(), world.time_s
     before = world.ground_truth()[obj_index]
     T_grasp = top_down_grasp(before, cfg) if T_base_gripper is None else world.check_pose(T_base_gripper)
-    width = GRIPPER.stroke_m if width_m is None else width_m
-    approach = T_grasp[:3, 2]
-    T_pre = T_grasp.copy()
-    T_pre[:3, 3] -= approach * cfg.pregrasp_offset_m
-    T_transit = T_pre.copy()
-    T_transit[2, 3] = max(T_pre[2, 3], TABLE_TOP_Z_M + cfg.transit_height_m)
-    T_lift = T_grasp.copy()
-    T_lift[2, 3] += cfg.lift_height_m
-    for T in (T_pre, T_transit, T_lift):
-        world.check_pose(T)
-    world.gripper(width)                          # validates the width before anything moves
+    closed: dict[str, object] = {}
 
-    collision = False
-    for T, speed in ((T_transit, cfg.transit_speed_mps), (T_pre, cfg.transit_speed_mps),
-                     (T_grasp, cfg.approach_speed_mps)):
-        world.move_to(T, speed)
-        world.run_until_idle()
-        if world.arm_state().protective_stop:
-            collision = True                      # a real trial ends here: the grasp hit something
-            break
-    if not collision:
-        world.gripper("close")
-        world.run_until_idle(cfg.close_timeout_s)
-        world.step(cfg.settle_after_close_s)
-    closed = world.ground_truth()[obj_index]
-    translation, rotation, tilt = card_motion(before.card_corners_base, closed.card_corners_base)
-    width_closed = world.arm_state().gripper_width_m
+    def on_stage(stage: str, state: ArmState) -> None:
+        if stage == "close":                      # right after closing (and settling): sec. 8.3.1 step 8
+            closed.update(truth=world.ground_truth()[obj_index], width_m=state.gripper_width_m,
+                          T_go=_T_gripper_obj(world, obj_index))
+
+    try:
+        execute_grasp(SimArmDriver(world), T_grasp, world.arm, threading.Event(), hold_s=cfg.hold_s,
+                      opening_m=width_m, on_stage=on_stage)
+        collision = False
+    except (Unsafe, CallTimeout):                 # a real trial ends here: the grasp hit something
+        collision = True
+    after_close = closed.get("truth", world.ground_truth()[obj_index])
+    translation, rotation, tilt = card_motion(before.card_corners_base, after_close.card_corners_base)
+    width_closed = closed.get("width_m", world.arm_state().gripper_width_m)
     common = dict(object=before.name, class_name=before.class_name, seed=seed,
                   grasp_xyz_m=tuple(map(float, T_grasp[:3, 3])),
                   grasp_xyzw=tuple(map(float, Rotation.from_matrix(T_grasp[:3, :3]).as_quat())),
-                  width_m=float(width), translation_m=translation, rotation_rad=rotation, tilt_m=tilt,
-                  width_after_close_m=float(width_closed), collision=collision)
+                  width_m=float(GRIPPER.stroke_m if width_m is None else width_m), translation_m=translation,
+                  rotation_rad=rotation, tilt_m=tilt, width_after_close_m=float(width_closed), collision=collision)
     if collision:
         return TrialResult(**common, success=False, slip_m=0.0, turn_rad=0.0, observed_unstable=False,
                            observed_success=False, sim_s=world.time_s - sim0, wall_s=time.perf_counter() - wall0)
 
-    T_go_0 = _T_gripper_obj(world, obj_index)
-    lift_t0 = world.time_s
-    world.move_to(T_lift, cfg.lift_speed_mps)
-    world.run_until_idle()
-    world.step(max(0.0, cfg.lift_total_s - (world.time_s - lift_t0)))
     lifted = world.ground_truth()[obj_index]
     rise = lifted.T_base_obj[2, 3] - before.T_base_obj[2, 3]
     success = bool(rise >= cfg.held_min_rise_m and world.touches_fingers(obj_index))
-    T_go_1 = _T_gripper_obj(world, obj_index)
+    T_go_0, T_go_1 = closed["T_go"], _T_gripper_obj(world, obj_index)
     # Slip: how far the object point that sat at the contact centre (d_c, sec. 6.1) has moved in the hand.
     p_G = np.array([0.0, 0.0, GRIPPER.contact_center_z_m, 1.0])
     slip = float(np.linalg.norm((T_go_1 @ np.linalg.solve(T_go_0, p_G))[:3] - p_G[:3]))
@@ -208,7 +195,7 @@ def run_batch(world: SimWorld, names: list[str], seeds: Iterable[int], out_dir: 
         writer.writeheader()
         writer.writerows(rows)
     summary = summarize(results)
-    (out_dir / "trials.json").write_text(json.dumps({"config": asdict(cfg), "summary": summary, "trials": rows},
+    (out_dir / "trials.json").write_text(json.dumps({"config": asdict(cfg), "arm": asdict(world.arm), "summary": summary, "trials": rows},
                                                     indent=2) + "\n")
     return results
 

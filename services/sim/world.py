@@ -3,7 +3,9 @@
 ``SimWorld`` is the driver API the Zenoh wiring calls; it knows nothing of Zenoh. Commands are
 validated before anything changes: a bad one raises :class:`CommandError` and nothing moves.
 The wrist is a free body welded to a mocap target whose pose this module drives in Cartesian space
-under speed and acceleration limits, so a 7-DoF arm can later replace it behind the same calls.
+under the speed and acceleration limits of the arm description (``services/core/arm.py``), so a
+7-DoF arm can later replace it behind the same calls. The arm state is the wire's
+``schemas.driver.ArmState``, built once here.
 
 Frames: base B = MuJoCo world (z up, the table top at z = TABLE_TOP_Z_M); gripper G (z approach,
 x closing, y along the finger width) = the frame of the ``hand`` body; camera optical frame C.
@@ -17,6 +19,9 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
+from schemas.driver import ArmState
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from services.core.arm import ArmDescription
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.sim.camera import (BACKGROUND_ID, D435_COLOR_640x480, R_MJCAM_OPTICAL, ROBOT_ID, DepthNoise,
                                  Frame, Intrinsics, Renderer, T_gripper_cam_default)
@@ -44,38 +49,6 @@ PROTECTIVE_STOP_N = 30.0              # [choice] external force on the wrist tha
 class CommandError(ValueError):
     """A command the world refuses (non-finite, out of the workspace, out of the stroke, ...).
     Raised before anything changes: nothing moves."""
-
-
-@dataclass(frozen=True)
-class MotionLimits:
-    """Cartesian limits of the wrist (gripper frame G in base frame B)."""
-
-    max_speed_mps: float = 0.5                 # [data sheet] Kinova Gen3 max Cartesian speed
-    max_accel_mps2: float = 1.0                # [choice]
-    max_angular_speed_rps: float = 1.0         # [choice] about 57 deg/s
-    max_angular_accel_rps2: float = 3.0        # [choice]
-    max_deadman_s: float = 1.0                 # [choice] longest a velocity command may run unrenewed
-    workspace_lo_m: tuple[float, float, float] = (0.1, -0.55, TABLE_TOP_Z_M)
-    workspace_hi_m: tuple[float, float, float] = (0.9, 0.55, TABLE_TOP_Z_M + 0.7)
-    reach_m: float = 0.902                     # [data sheet] Kinova Gen3 reach, from the base origin
-    table_clearance_m: float = -0.001          # gripper boxes may not go deeper than this below the table top
-
-
-@dataclass(frozen=True)
-class ArmState:
-    stamp_s: float
-    T_base_gripper: np.ndarray          # measured wrist pose (4x4)
-    T_base_gripper_cmd: np.ndarray      # commanded (mocap) pose (4x4)
-    twist_base: np.ndarray              # measured (vx, vy, vz, wx, wy, wz) in B
-    mode: str                           # idle | pose | velocity
-    moving: bool
-    at_limit: bool                      # a velocity command was clamped at the workspace boundary
-    protective_stop: bool               # the last motion hit something and stopped (until the next command)
-    gripper_width_m: float
-    gripper_width_cmd_m: float
-    gripper_force_n: float              # squeezing force of the fingers
-    gripper_moving: bool
-    object_detected: bool               # fingers stopped before closing fully (2F-85 gOBJ)
 
 
 @dataclass(frozen=True)
@@ -261,12 +234,12 @@ class SimWorld:
         world.gripper("close"); world.run_until_idle()
     """
 
-    def __init__(self, *, gripper: Gripper2F85 = GRIPPER, limits: MotionLimits = MotionLimits(),
+    def __init__(self, *, gripper: Gripper2F85 = GRIPPER, arm: ArmDescription = ArmDescription(),
                  intrinsics: Intrinsics = D435_COLOR_640x480, noise: DepthNoise = DepthNoise(),
                  T_gripper_cam: np.ndarray | None = None, timestep_s: float = TIMESTEP_S,
                  user_objects: dict[str, MeshObject] | None = None):
         self.gripper_geometry = gripper
-        self.limits = limits
+        self.arm = arm
         self.intrinsics = intrinsics
         self.noise = noise
         self.T_gripper_cam = T_gripper_cam_default() if T_gripper_cam is None else np.asarray(T_gripper_cam)
@@ -494,7 +467,7 @@ class SimWorld:
     def move_to(self, T_base_gripper: np.ndarray, speed_mps: float | None = None) -> None:
         """Move the gripper frame G in a straight line to T_base_gripper (4x4), at most speed_mps."""
         T = self.check_pose(T_base_gripper)
-        lim = self.limits
+        lim = self.arm
         speed = lim.max_speed_mps if speed_mps is None else speed_mps
         if not np.isfinite(speed) or not 0 < speed <= lim.max_speed_mps:
             raise CommandError(f"speed_mps must be in (0, {lim.max_speed_mps}], got {speed_mps!r}")
@@ -505,7 +478,7 @@ class SimWorld:
     def set_velocity(self, twist_base: Sequence[float], deadman_s: float) -> None:
         """Cartesian velocity (vx, vy, vz, wx, wy, wz) of G in B, held for deadman_s unless renewed."""
         twist = np.asarray(twist_base, dtype=np.float64)
-        lim = self.limits
+        lim = self.arm
         if twist.shape != (6,) or not np.isfinite(twist).all():
             raise CommandError(f"twist_base must be 6 finite numbers, got {twist_base!r}")
         if np.linalg.norm(twist[:3]) > lim.max_speed_mps or np.linalg.norm(twist[3:]) > lim.max_angular_speed_rps:
@@ -529,10 +502,10 @@ class SimWorld:
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0 or \
                 not np.allclose(T[3], [0, 0, 0, 1]):
             raise CommandError("T_base_gripper is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
-        lim, p = self.limits, T[:3, 3]
-        if np.any(p < lim.workspace_lo_m) or np.any(p > lim.workspace_hi_m) or np.linalg.norm(p) > lim.reach_m:
-            raise CommandError(f"position {np.round(p, 4).tolist()} is outside the workspace "
-                               f"{lim.workspace_lo_m}..{lim.workspace_hi_m} (reach {lim.reach_m} m)")
+        lim, p = self.arm, T[:3, 3]
+        problem = lim.position_problem(p)
+        if problem is not None:
+            raise CommandError(problem)
         lowest = min(float((box.corners() @ R.T + p)[:, 2].min())
                      for box in self.gripper_geometry.collision_boxes().values())
         if lowest < TABLE_TOP_Z_M + lim.table_clearance_m:
@@ -571,23 +544,29 @@ class SimWorld:
 
     # --- state --------------------------------------------------------------------------------
     def arm_state(self) -> ArmState:
+        """The arm and gripper now, as the driver publishes it (built at 100 Hz: plain floats, no scipy)."""
         d, g, mo = self.data, self.gripper_geometry, self._motion
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = d.xmat[self._hand_body].reshape(3, 3), d.xpos[self._hand_body]
-        T_cmd = np.eye(4)
-        T_cmd[:3, :3], T_cmd[:3, 3] = _mat(d.mocap_quat[self._mocap]), d.mocap_pos[self._mocap]
+        b = self._hand_body
+        qw, qx, qy, qz = d.xquat[b].tolist()
+        cw, cx, cy, cz = d.mocap_quat[self._mocap].tolist()
         qv = d.qvel[self._hand_dof:self._hand_dof + 6]
-        twist = np.r_[qv[:3], T[:3, :3] @ qv[3:]]     # free joint: linear velocity in B, angular in the body frame
-        width = float(np.clip(g.stroke_m - d.qpos[self._finger_qpos].sum(), 0, g.stroke_m))
-        force = float(np.abs(d.actuator_force[self._finger_act]).mean())
+        # free joint: linear velocity in B, angular in the body frame
+        twist = (*qv[:3].tolist(), *(d.xmat[b].reshape(3, 3) @ qv[3:]).tolist())
+        (q0, q1), (a0, a1) = self._finger_qpos, self._finger_act
+        width = min(max(g.stroke_m - float(d.qpos[q0] + d.qpos[q1]), 0.0), g.stroke_m)
+        force = (abs(float(d.actuator_force[a0])) + abs(float(d.actuator_force[a1]))) / 2
         gripper_moving = self._gripper_moving()
         return ArmState(
-            stamp_s=self.time_s, T_base_gripper=T, T_base_gripper_cmd=T_cmd, twist_base=twist, mode=mo.mode,
-            moving=mo.mode != "idle" or bool(mo.v.any() or mo.w.any()), at_limit=mo.at_limit,
-            protective_stop=mo.protective_stop,
-            gripper_width_m=width, gripper_width_cmd_m=g.stroke_m - 2 * self._fingers.target_m,
+            stamp_s=self.time_s,
+            T_base_gripper=Pose(parent=FRAME_BASE, child=FRAME_GRIPPER, position_m=tuple(d.xpos[b].tolist()),
+                                orientation_xyzw=(qx, qy, qz, qw)),
+            T_base_gripper_cmd=Pose(parent=FRAME_BASE, child=FRAME_GRIPPER,
+                                    position_m=tuple(d.mocap_pos[self._mocap].tolist()), orientation_xyzw=(cx, cy, cz, cw)),
+            twist_base=twist, mode=mo.mode, moving=mo.mode != "idle" or bool(mo.v.any() or mo.w.any()),
+            at_limit=mo.at_limit, protective_stop=mo.protective_stop, gripper_width_m=width,
+            gripper_width_cmd_m=max(0.0, float(g.stroke_m - 2 * self._fingers.target_m)),
             gripper_force_n=force, gripper_moving=gripper_moving,
-            object_detected=not gripper_moving and self._fingers.squeeze and width > 1e-3)
+            object_detected=not gripper_moving and self._fingers.squeeze and width > self.arm.holding_min_width_m)
 
     # --- the controller -----------------------------------------------------------------------
     def _control(self, dt: float) -> None:
@@ -595,7 +574,7 @@ class SimWorld:
 
         Runs every physics step while anything is commanded, so it sticks to math on 3-vectors.
         """
-        d, mo, lim = self.data, self._motion, self.limits
+        d, mo, lim = self.data, self._motion, self.arm
         if mo.mode != "idle" and self._wrist_force_n() > PROTECTIVE_STOP_N:
             # Hit something: hold where the wrist actually is, as a collision-detecting arm stops.
             mo.mode, mo.v, mo.w, mo.protective_stop = "idle", _ZERO3, _ZERO3, True

@@ -5,12 +5,12 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
+from services.core.arm import ArmDescription, WorkspaceBox
 from services.detect.detector import GraspCandidate
 from services.detect.filtering import (CATEGORY_LABELS, MAIN_CATEGORIES_THETA_DEG, MAIN_CATEGORIES_Z,
-                                       SUB_CATEGORIES_PHI_DEG, SUB_CATEGORIES_YX, FilterConfig, WorkspaceBox,
+                                       SUB_CATEGORIES_PHI_DEG, SUB_CATEGORIES_YX, FilterConfig,
                                        camera_in_base, categorize, direction_vectors, filter_grasps,
                                        filter_grasps_without_base, grasps_to_base)
 
@@ -138,7 +138,7 @@ def test_per_category_workspace_limits_and_min_score(T_base_cam):
     T_cam_base = np.linalg.inv(T_base_cam)
     candidates = [_candidate(T_cam_base @ _pose(np.array([0, 0, -1.0]), p), 0.5),
                   _candidate(T_cam_base @ _pose(spherical(135, 0), p), 0.05)]
-    narrow = FilterConfig(per_category={"top-down": WorkspaceBox(y_m=(-0.2, 0.2))})
+    narrow = FilterConfig(per_category={"top-down": WorkspaceBox(lo_m=(0.1, -0.2, 0.0), hi_m=(0.9, 0.2, 0.7))})
     result = filter_grasps(candidates, T_base_cam, narrow)
     assert [g.category for g in result.best] == ["angled-down-III"] and result.outside_workspace == 1
     picky = FilterConfig(min_score=0.1)
@@ -146,6 +146,13 @@ def test_per_category_workspace_limits_and_min_score(T_base_cam):
     # The reach limit: inside the box, beyond the arm's 0.902 m.
     far = _candidate(T_cam_base @ _pose(np.array([0, 0, -1.0]), np.array([0.85, 0.5, 0.1])), 0.5)
     assert filter_grasps([far], T_base_cam).best == []
+    # The limits are the arm description's: another arm, another workspace.
+    near = _candidate(T_cam_base @ _pose(np.array([0, 0, -1.0]), np.array([0.5, 0.0, 0.1])), 0.5)
+    assert len(filter_grasps([near], T_base_cam).best) == 1
+    short = ArmDescription(reach_m=0.45)
+    assert filter_grasps([near], T_base_cam, arm=short).best == []
+    small = ArmDescription(workspace=WorkspaceBox(lo_m=(0.1, -0.55, 0.15), hi_m=(0.9, 0.55, 0.7)))
+    assert filter_grasps([near], T_base_cam, arm=small).best == []
 
 
 def test_without_a_base_frame_main_categories_come_from_the_support_normal():
@@ -158,8 +165,11 @@ def test_without_a_base_frame_main_categories_come_from_the_support_normal():
 
 
 def test_filter_config_rejects_unknown_categories_and_empty_boxes():
-    with pytest.raises(ValidationError, match="unknown category"):
-        FilterConfig(per_category={"sideways": WorkspaceBox()})
-    with pytest.raises(ValidationError, match="low < high"):
-        WorkspaceBox(x_m=(0.9, 0.1))
+    box = WorkspaceBox(lo_m=(0.1, -0.5, 0.0), hi_m=(0.9, 0.5, 0.7))
+    with pytest.raises(ValueError, match="unknown category"):
+        FilterConfig(per_category={"sideways": box})
+    with pytest.raises(ValueError, match="below hi_m"):
+        WorkspaceBox(lo_m=(0.9, -0.5, 0.0), hi_m=(0.1, 0.5, 0.7))
+    with pytest.raises(ValueError, match="min_score"):
+        FilterConfig(min_score=1.5)
     assert filter_grasps([], np.eye(4)).best == []

@@ -10,13 +10,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.motion.assisted import (AssistedController, AssistedInputError, Mode, ObjectFrame, PregraspTarget,
                                       gripper_pose, pregrasp_pose)
 from services.motion.assisted import controller as controller_module
 from services.motion.assisted.params import (CURSOR_RATE_PX_S, DIRECTION_R_RATE_MPS, FINAL_DEPTH_RATE_MPS,
                                              FINAL_IDLE_S, FINETUNE_RADIUS_M, FINETUNE_ROLL_RATE_RADPS,
                                              FINETUNE_X_RATE_MPS, FINETUNE_Y_RATE_MPS, GAMMA_RAD,
-                                             MAX_ANGULAR_SPEED_RADPS, MAX_LINEAR_SPEED_MPS, PREGRASP_DISTANCE_M)
+                                             MAX_ANGULAR_SPEED_RADPS, MAX_LINEAR_SPEED_MPS)
 from services.motion.assisted.sphere import angular_jacobian_printed, linear_jacobian
 
 POINT = np.array([0.5, 0.2, 0.05])

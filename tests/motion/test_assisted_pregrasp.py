@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.motion.assisted import (AssistedInputError, ObjectFrame, deproject_pixel, points_above, pregrasp_pose,
                                       pregrasp_target)
-from services.motion.assisted.params import (ABOVE_MARGIN_M, ABOVE_MIN_POINTS, ABOVE_RADIUS_M, GAMMA_RAD,
-                                             PREGRASP_DISTANCE_M)
+from services.motion.assisted.params import (ABOVE_MARGIN_M, ABOVE_MIN_POINTS, ABOVE_RADIUS_M, GAMMA_RAD)
 
 K = np.array([[615.0, 0.0, 320.0], [0.0, 615.0, 240.0], [0.0, 0.0, 1.0]])
 W, H = 640, 480

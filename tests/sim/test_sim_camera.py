@@ -108,6 +108,6 @@ def test_capture_burst_has_fresh_noise_and_the_camera_pose(world):
     assert f.color_rgb.shape == (K.height_px, K.width_px, 3) and f.color_rgb.dtype == np.uint8
     assert f.depth_m.shape == (K.height_px, K.width_px) and f.depth_m.dtype == np.float32
     assert not np.array_equal(frames[0].depth_m, frames[1].depth_m)      # each frame its own noise
-    T_expected = world.arm_state().T_base_gripper @ world.T_gripper_cam
+    T_expected = world.arm_state().T_base_gripper.matrix() @ world.T_gripper_cam
     np.testing.assert_allclose(f.T_base_cam, T_expected, atol=1e-3)
     assert (frames[0].instance_ids == 1).sum() > 1000                    # the mug is in view from home

@@ -29,7 +29,7 @@ def test_sim_fingers_match_the_geometry(width_m):
         world.run_until_idle()
         state = world.arm_state()
         assert state.gripper_width_m == pytest.approx(width_m, abs=5e-4)
-        T_gripper_base = np.linalg.inv(state.T_base_gripper)
+        T_gripper_base = np.linalg.inv(state.T_base_gripper.matrix())
         m, d = world.model, world.data
         for side, name in ((+1, "finger_pos_x"), (-1, "finger_neg_x")):
             g = m.geom(name).id

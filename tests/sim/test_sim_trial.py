@@ -9,6 +9,7 @@ import pytest
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.__main__ import main
+from services.core.arm import ArmDescription
 from services.sim.trial import (TrialConfig, card_motion, run_trial, side_grasp, top_down_grasp,
                                 trial_on_object)
 from services.sim.world import CommandError, SimWorld
@@ -102,12 +103,14 @@ def test_same_seed_same_trial_result(world):
 def test_unreachable_grasp_is_refused_before_anything_moves(world):
     (box,) = world.reset(0, ["box_cube"], placement="center")
     before = world.arm_state().T_base_gripper_cmd
+    width_before = world.arm_state().gripper_width_cmd_m
     far = _shifted(top_down_grasp(box), dy_G=2.0)
     with pytest.raises(CommandError):
         run_trial(world, far)
     with pytest.raises(CommandError):
         run_trial(world, top_down_grasp(box), width_m=0.2)
-    np.testing.assert_array_equal(world.arm_state().T_base_gripper_cmd, before)
+    assert world.arm_state().T_base_gripper_cmd == before
+    assert world.arm_state().gripper_width_cmd_m == width_before
 
 
 def test_cli_trial_json_and_errors(capsys):
@@ -129,4 +132,5 @@ def test_cli_batch_writes_csv_and_json(tmp_path, capsys):
     assert len(rows) == 4 and {r["object"] for r in rows} == {"box_small", "golf_ball"}
     doc = json.loads((tmp_path / "trials.json").read_text())
     assert len(doc["trials"]) == 4 and set(doc["summary"]) == {"box_small", "golf_ball"}
-    assert doc["config"]["lift_total_s"] == TrialConfig().lift_total_s
+    assert doc["config"]["hold_s"] == TrialConfig().hold_s
+    assert doc["arm"]["approach_speed_mps"] == ArmDescription().approach_speed_mps

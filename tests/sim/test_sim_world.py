@@ -116,8 +116,8 @@ def test_bad_commands_raise_typed_errors_and_nothing_moves(world):
 
     world.step(0.5)
     after = world.arm_state()
-    np.testing.assert_allclose(after.T_base_gripper_cmd, before.T_base_gripper_cmd, atol=1e-12)
-    np.testing.assert_allclose(after.T_base_gripper, before.T_base_gripper, atol=1e-4)
+    np.testing.assert_allclose(after.T_base_gripper_cmd.matrix(), before.T_base_gripper_cmd.matrix(), atol=1e-12)
+    np.testing.assert_allclose(after.T_base_gripper.matrix(), before.T_base_gripper.matrix(), atol=1e-4)
     assert after.mode == "idle" and not after.moving
     assert after.gripper_width_cmd_m == pytest.approx(before.gripper_width_cmd_m)
     assert after.gripper_width_m == pytest.approx(before.gripper_width_m, abs=1e-4)
@@ -128,10 +128,10 @@ def test_move_to_keeps_the_speed_limit_and_arrives(world):
     world.reset(0, [])
     target = _pose([0.45, 0.15, 0.25])
     world.move_to(target, speed_mps=0.2)
-    p_prev, top_speed = world.arm_state().T_base_gripper_cmd[:3, 3], 0.0
+    p_prev, top_speed = world.arm_state().T_base_gripper_cmd.matrix()[:3, 3], 0.0
     for _ in range(2000):
         world.step(world.timestep_s)
-        p = world.arm_state().T_base_gripper_cmd[:3, 3]
+        p = world.arm_state().T_base_gripper_cmd.matrix()[:3, 3]
         top_speed = max(top_speed, np.linalg.norm(p - p_prev) / world.timestep_s)
         p_prev = p
         if not world.arm_state().moving:
@@ -141,16 +141,16 @@ def test_move_to_keeps_the_speed_limit_and_arrives(world):
     assert top_speed <= 0.2 + 1e-6
     assert top_speed > 0.19                      # it did cruise at the asked speed
     world.step(0.2)
-    np.testing.assert_allclose(world.arm_state().T_base_gripper, target, atol=2e-3)
+    np.testing.assert_allclose(world.arm_state().T_base_gripper.matrix(), target, atol=2e-3)
 
 
 def test_velocity_command_stops_at_the_deadman(world):
     world.reset(0, [])
-    start = world.arm_state().T_base_gripper_cmd[:3, 3]
+    start = world.arm_state().T_base_gripper_cmd.matrix()[:3, 3]
     world.set_velocity([0.1, 0, 0, 0, 0, 0], deadman_s=0.3)
     world.step(1.0)
     state = world.arm_state()
-    travelled = state.T_base_gripper_cmd[0, 3] - start[0]
+    travelled = state.T_base_gripper_cmd.matrix()[0, 3] - start[0]
     assert state.mode == "idle" and not state.moving
     assert 0.02 < travelled < 0.04              # about 0.1 m/s for 0.3 s, plus ramps at 1 m/s^2
 
@@ -213,14 +213,14 @@ def test_stop_brakes_within_the_acceleration_limit(world):
     world.reset(0, [])
     world.move_to(_pose([0.5, 0.4, 0.35]), speed_mps=0.4)
     world.step(0.6)                               # cruising at 0.4 m/s by now
-    y_at_stop = world.arm_state().T_base_gripper_cmd[1, 3]
+    y_at_stop = world.arm_state().T_base_gripper_cmd.matrix()[1, 3]
     world.stop()
     world.step(1.0)
     state = world.arm_state()
-    braking = state.T_base_gripper_cmd[1, 3] - y_at_stop
+    braking = state.T_base_gripper_cmd.matrix()[1, 3] - y_at_stop
     assert not state.moving and state.mode == "idle"
-    assert 0 < braking <= 0.4 ** 2 / (2 * world.limits.max_accel_mps2) + 1e-3
-    assert state.T_base_gripper_cmd[1, 3] < 0.4 - 0.05    # stopped short of the target
+    assert 0 < braking <= 0.4 ** 2 / (2 * world.arm.max_accel_mps2) + 1e-3
+    assert state.T_base_gripper_cmd.matrix()[1, 3] < 0.4 - 0.05    # stopped short of the target
 
 
 def test_velocity_command_stops_at_the_workspace_boundary(world):
@@ -231,5 +231,5 @@ def test_velocity_command_stops_at_the_workspace_boundary(world):
     world.step(1.0)
     state = world.arm_state()
     assert state.at_limit and not state.moving
-    fingertip_z = state.T_base_gripper_cmd[2, 3] - GRIPPER.fingertip_z_m      # top-down: tips below G
+    fingertip_z = state.T_base_gripper_cmd.matrix()[2, 3] - GRIPPER.fingertip_z_m      # top-down: tips below G
     assert TABLE_TOP_Z_M - 0.002 < fingertip_z < TABLE_TOP_Z_M + 0.01

@@ -15,10 +15,6 @@ GAMMA_RAD = math.radians(30.0)
 and then by gamma about the new y; "set to be 30 deg in this work" (sec. 7.2). It tilts the
 sphere's poles out of the dexterous workspace (Figs 7.6, 7.7)."""
 
-PREGRASP_DISTANCE_M = 0.1
-"""The pre-grasp distance and the virtual sphere's radius r at the start of the grasp-direction
-mode: "the distance is set to 0.1 meters" (sec. 7.2, before Fig. 7.4 and after Fig. 7.5)."""
-
 MIN_HORIZONTAL_DISTANCE_M = 0.01
 """[choice] Eq. (7.7) divides by sqrt(x_o^2 + y_o^2): alpha is undefined for an object point on
 the base's z axis and ill-conditioned near it. Below 1 cm a millimetre of depth noise would swing

@@ -33,9 +33,10 @@ from typing import Literal
 
 import numpy as np
 
+from services.core.arm import PREGRASP_DISTANCE_M  # the arm's default; the motion service passes its setting
+
 from .checks import AssistedInputError, check_point, check_pose
-from .params import (ABOVE_MARGIN_M, ABOVE_MIN_POINTS, ABOVE_RADIUS_M, DEPTH_WINDOW_PX, MIN_HORIZONTAL_DISTANCE_M,
-                     PREGRASP_DISTANCE_M)
+from .params import ABOVE_MARGIN_M, ABOVE_MIN_POINTS, ABOVE_RADIUS_M, DEPTH_WINDOW_PX, MIN_HORIZONTAL_DISTANCE_M
 
 Approach = Literal["top-down", "side"]
 
