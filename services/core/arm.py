@@ -28,10 +28,14 @@ def _finite_triple(value: tuple[float, ...], name: str) -> None:
 
 @dataclass(frozen=True)
 class WorkspaceBox:
-    """An axis-aligned box in the base frame B (m) that the origin of G must lie in."""
+    """An axis-aligned box in the base frame B (m) that the origin of G must lie in.
 
-    lo_m: tuple[float, float, float]
-    hi_m: tuple[float, float, float]
+    [choice] The default is the tabletop in front of the arm: 0.1-0.9 m ahead, +-0.55 m across,
+    0-0.7 m above the table top (z = 0 in B); it covers the simulated 0.7 x 1.0 m table centred
+    0.5 m ahead."""
+
+    lo_m: tuple[float, float, float] = (0.1, -0.55, 0.0)
+    hi_m: tuple[float, float, float] = (0.9, 0.55, 0.7)
 
     def __post_init__(self) -> None:
         _finite_triple(self.lo_m, "lo_m")
@@ -50,9 +54,8 @@ class ArmDescription:
     """One arm: its workspace and limits, and the parameters of grasp execution (SI units, frame B)."""
 
     # --- where the gripper may go --------------------------------------------------------------
-    workspace: WorkspaceBox = field(default_factory=lambda: WorkspaceBox((0.1, -0.55, 0.0), (0.9, 0.55, 0.7)))
-    """[choice] the tabletop in front of the arm: 0.1-0.9 m ahead, +-0.55 m across, 0-0.7 m above the
-    table top (z = 0 in B); it covers the simulated 0.7 x 1.0 m table centred 0.5 m ahead."""
+    workspace: WorkspaceBox = field(default_factory=WorkspaceBox)
+    """Where G may go (see :class:`WorkspaceBox` for the default)."""
     reach_m: float = 0.902
     """Largest distance of G from the base origin [Kinova Gen3 data sheet: 902 mm reach]."""
     table_clearance_m: float = -0.001

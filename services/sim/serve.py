@@ -22,10 +22,12 @@ import queue
 import threading
 import time
 from concurrent.futures import Future
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable, TypeVar
+from typing import Callable, Iterator, TypeVar
 
 import numpy as np
+import zenoh
 from pydantic import Field
 
 from schemas import keys
@@ -219,20 +221,21 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=serve)
 
 
-def serve(args: argparse.Namespace) -> int:
-    config, zconf = settings_from_args("python -m services.sim serve", args, SimConfig)
-    driver = SimDriver(config)
+@contextmanager
+def serving(driver: SimDriver, zconf: zenoh.Config) -> Iterator[list[Service]]:
+    """The camera, arm and sim services of ``driver`` and its physics thread, running until the
+    ``with`` block ends; then everything is closed, the world last."""
+    config = driver.config
     services = [Service(name, config, zconf) for name in ("camera", "arm", "sim")]
     driver.attach(*services)
     physics = threading.Thread(target=driver.run, name="sim-physics", daemon=True)
     watch = None
-    stop = stop_on_signals()
     try:
         for service in services:
             service.start()
         physics.start()
         watch = ServiceWatch(services[1].session, config.robot, set(config.stop_when_lost), driver.on_commander_lost)
-        stop.wait()
+        yield services
     finally:
         driver.shutdown()
         physics.join(5)
@@ -241,4 +244,11 @@ def serve(args: argparse.Namespace) -> int:
         for service in reversed(services):
             service.close()
         driver.world.close()
+
+
+def serve(args: argparse.Namespace) -> int:
+    config, zconf = settings_from_args("python -m services.sim serve", args, SimConfig)
+    stop = stop_on_signals()
+    with serving(SimDriver(config), zconf):
+        stop.wait()
     return 0
