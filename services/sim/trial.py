@@ -5,7 +5,7 @@ One trial: from the current scene (at rest), the robot's own grasp execution
 ``services/sim/driver.py``): pre-grasp, approach, close; right after closing measure the object's
 movement with its virtual localization card (planar translation of the card centre, rotation of
 the card about the vertical, tilt = the largest elevation of the card's corners); lift and hold for
-3 s; success ("measured") if the object is still held. Heights, speeds and waits are the world's
+3 s in all; success ("measured") if the object is still held. Heights, speeds and waits are the world's
 arm description (``world.arm``). A measured success is "observed unstable" when the object slipped or turned
 in the hand during the lift by more than the thresholds below; the dissertation recorded such
 grasps as observed failures (Fig. 8.12).
@@ -35,8 +35,8 @@ from services.sim.world import TABLE_TOP_Z_M, CommandError, ObjectState, SimWorl
 class TrialConfig:
     """What the trial measures; how the grasp is executed is the world's arm description."""
 
-    hold_s: float = 3.0                  # [diss. 8.3.1 step 8] "the robot lifts the object for 3 seconds":
-                                         # held up 3 s after the lift
+    lift_total_s: float = 3.0            # [diss. 8.3.1 step 8] "the robot lifts the object for 3 seconds":
+                                         # 3 s from the start of the lift, the lift itself included
     held_min_rise_m: float = 0.05        # [choice] held = rose at least half the lift and touches a finger
     slip_limit_m: float = 0.010          # [choice] observed unstable: moved > 10 mm in the hand ...
     turn_limit_rad: float = float(np.radians(10.0))  # [choice] ... or turned > 10 deg in the hand
@@ -122,16 +122,18 @@ def run_trial(world: SimWorld, T_base_gripper: np.ndarray | None = None, width_m
     wall0, sim0 = time.perf_counter(), world.time_s
     before = world.ground_truth()[obj_index]
     T_grasp = top_down_grasp(before, cfg) if T_base_gripper is None else world.check_pose(T_base_gripper)
+    driver, stop = SimArmDriver(world), threading.Event()
     closed: dict[str, object] = {}
 
     def on_stage(stage: str, state: ArmState) -> None:
         if stage == "close":                      # right after closing (and settling): sec. 8.3.1 step 8
             closed.update(truth=world.ground_truth()[obj_index], width_m=state.gripper_width_m,
-                          T_go=_T_gripper_obj(world, obj_index))
+                          T_go=_T_gripper_obj(world, obj_index), lift_t0=state.stamp_s)
+        elif stage == "lift":                     # the rest of the 3 s, counted from the start of the lift
+            driver.hold(max(0.0, cfg.lift_total_s - (state.stamp_s - closed["lift_t0"])), stop)
 
     try:
-        execute_grasp(SimArmDriver(world), T_grasp, world.arm, threading.Event(), hold_s=cfg.hold_s,
-                      opening_m=width_m, on_stage=on_stage)
+        execute_grasp(driver, T_grasp, world.arm, stop, hold_s=0.0, opening_m=width_m, on_stage=on_stage)
         collision = False
     except (Unsafe, CallTimeout):                 # a real trial ends here: the grasp hit something
         collision = True

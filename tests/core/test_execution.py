@@ -33,7 +33,7 @@ from services.sim.world import SimWorld
 from tests.conftest import wait_for_token
 
 SCENE = dict(seed=1, objects=["box_small"], placement="center")
-HOLD_S = 0.5          # shorter than the trial's 3 s: the Zenoh side runs in real time
+LIFT_TOTAL_S = 1.6    # shorter than the trial's 3 s (the Zenoh side runs in real time): 0.5 s after the lift
 
 
 class RecordingWorld:
@@ -114,7 +114,7 @@ def test_motion_service_and_sim_trial_issue_the_same_commands(served_sim):
     world = SimWorld()
     (box,) = world.reset(**SCENE)
     recording = RecordingWorld(world)
-    trial = run_trial(recording, top_down_grasp(box), cfg=TrialConfig(hold_s=HOLD_S))
+    trial = run_trial(recording, top_down_grasp(box), cfg=TrialConfig(lift_total_s=LIFT_TOTAL_S))
     assert trial.success and not trial.collision
 
     # Over Zenoh: the motion service on the same scene, asked for the same grasp.
@@ -129,7 +129,7 @@ def test_motion_service_and_sim_trial_issue_the_same_commands(served_sim):
         received.clear()
         grasp = Grasp(pose=Pose.from_matrix(T_grasp, FRAME_BASE, FRAME_GRIPPER), width_m=0.08, score=1.0)
         reply = call(session, keys.MOTION_EXECUTE.key("demo"),
-                     ExecuteRequest(grasp=grasp, lift_m=arm.lift_height_m, hold_s=HOLD_S), ExecuteReply, 60)
+                     ExecuteRequest(grasp=grasp, lift_m=arm.lift_height_m, hold_s=0.5), ExecuteReply, 60)
         during = list(received)                 # (closing the motion service brakes the arm: one more stop)
     assert reply.holding
     assert [s.stage for s in reply.stages] == list(STAGES)

@@ -132,5 +132,5 @@ def test_cli_batch_writes_csv_and_json(tmp_path, capsys):
     assert len(rows) == 4 and {r["object"] for r in rows} == {"box_small", "golf_ball"}
     doc = json.loads((tmp_path / "trials.json").read_text())
     assert len(doc["trials"]) == 4 and set(doc["summary"]) == {"box_small", "golf_ball"}
-    assert doc["config"]["hold_s"] == TrialConfig().hold_s
+    assert doc["config"]["lift_total_s"] == TrialConfig().lift_total_s
     assert doc["arm"]["approach_speed_mps"] == ArmDescription().approach_speed_mps
