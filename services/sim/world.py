@@ -44,6 +44,8 @@ MAX_BURST_FRAMES = 30                 # [choice] one second of frames at most pe
 PLACE_CLEARANCE_M = 0.01             # [choice] gap between objects in a random scene
 PROTECTIVE_STOP_N = 30.0              # [choice] external force on the wrist that stops a motion, as a
                                       # collision-detecting arm does (a held 0.6 kg bottle weighs 6 N)
+PROTECTIVE_STOP_S = 0.006             # [choice] ... for this long (3 steps): an arm's collision detection filters
+                                      # its torque estimate; a 2 ms spike as a held object leaves the table is no hit
 
 
 class CommandError(ValueError):
@@ -212,6 +214,7 @@ class _Motion:
     w: np.ndarray = field(default_factory=lambda: _ZERO3)      # commanded angular velocity, B
     at_limit: bool = False
     protective_stop: bool = False
+    over_force_s: float = 0.0      # how long the wrist force has been over PROTECTIVE_STOP_N
 
 
 @dataclass
@@ -575,9 +578,11 @@ class SimWorld:
         Runs every physics step while anything is commanded, so it sticks to math on 3-vectors.
         """
         d, mo, lim = self.data, self._motion, self.arm
-        if mo.mode != "idle" and self._wrist_force_n() > PROTECTIVE_STOP_N:
+        over = mo.mode != "idle" and self._wrist_force_n() > PROTECTIVE_STOP_N
+        mo.over_force_s = mo.over_force_s + dt if over else 0.0
+        if mo.over_force_s >= PROTECTIVE_STOP_S - 1e-9:
             # Hit something: hold where the wrist actually is, as a collision-detecting arm stops.
-            mo.mode, mo.v, mo.w, mo.protective_stop = "idle", _ZERO3, _ZERO3, True
+            mo.mode, mo.v, mo.w, mo.protective_stop, mo.over_force_s = "idle", _ZERO3, _ZERO3, True, 0.0
             d.mocap_pos[self._mocap], d.mocap_quat[self._mocap] = d.xpos[self._hand_body], d.xquat[self._hand_body]
         p, q = d.mocap_pos[self._mocap].copy(), d.mocap_quat[self._mocap].copy()
         R = _mat(q)
