@@ -20,7 +20,8 @@ from schemas.errors import CallTimeout, Stopped, Unsafe
 from services.core.arm import at_pose
 from services.sim.world import CommandError, SimWorld
 
-#: Simulated time between two looks at the arm while waiting (s): 5 physics steps, a 100 Hz state.
+#: Simulated time between two looks at the stop event while the arm moves, and between two looks
+#: at the arm once it is still (s): a 100 Hz state.
 POLL_S = 0.01
 
 
@@ -54,8 +55,14 @@ class SimArmDriver:
         return self._wait(lambda s: not s.gripper_moving, timeout_s, stop, f"{action} the gripper")
 
     def hold(self, seconds: float, stop: threading.Event) -> ArmState:
-        end = self.world.time_s + seconds
-        return self._wait(lambda s: s.stamp_s >= end - 1e-9, seconds + 1.0, stop, "hold still")
+        world = self.world
+        end = world.time_s + seconds
+        while end - world.time_s > world.timestep_s / 2:
+            if stop.is_set():
+                world.stop()
+                raise Stopped("stopped while holding still")
+            world.step(min(self.poll_s, end - world.time_s))
+        return world.arm_state()
 
     def stop(self) -> None:
         self.world.stop()
@@ -64,9 +71,13 @@ class SimArmDriver:
               give_up: Callable[[ArmState], bool] = lambda s: False) -> ArmState:
         """Step the world until ``done(state)``; brake and raise on a stop request, a protective
         stop (``give_up``) or ``timeout_s`` of simulated time."""
-        deadline = self.world.time_s + timeout_s
+        world = self.world
+        deadline = world.time_s + timeout_s
         while True:
-            state = self.world.arm_state()
+            # Step while the arm or the fingers move (the world knows without building a state).
+            if not world.run_until_idle(self.poll_s) and not stop.is_set() and world.time_s < deadline:
+                continue
+            state = world.arm_state()
             if done(state):
                 return state
             if stop.is_set():
@@ -76,7 +87,7 @@ class SimArmDriver:
             elif state.stamp_s >= deadline:
                 problem = CallTimeout(f"the arm did not {what} within {timeout_s:g} s")
             else:
-                self.world.step(self.poll_s)
+                world.step(self.poll_s)           # still, but not there yet (the wrist settling on its weld)
                 continue
-            self.world.stop()
+            world.stop()
             raise problem
