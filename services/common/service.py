@@ -27,7 +27,7 @@ import zenoh
 
 from schemas import codec, keys
 from schemas.base import Message
-from schemas.errors import DecodeError, ErrorCode, ErrorReply, HitlError
+from schemas.errors import ErrorCode, ErrorReply, HitlError
 from schemas.keys import QuerySpec, Req, Rep, TopicSpec, Msg
 from schemas.service import Health, HealthRequest
 from services import __version__

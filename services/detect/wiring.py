@@ -17,6 +17,7 @@ from schemas.vision import DetectReply, DetectRequest
 from services.common.config import ServiceConfig
 from services.common.frames import FrameRing, FrameRingSettings, FrameSource, fetch_over
 from services.common.service import Service
+from services.core.arm import ArmDescription
 from services.detect.antipodal import AntipodalConfig, AntipodalDetector
 from services.detect.detector import DetectInputError
 from services.detect.filtering import FilterConfig, filter_grasps
@@ -28,23 +29,28 @@ class DetectConfig(ServiceConfig):
     """The antipodal detector (sec. 5.1; each field's source is in services/detect/antipodal.py)."""
     filter: FilterConfig = Field(default_factory=FilterConfig)
     """Algorithm 5.1: per-category workspace limits (``per_category``) and the quality requirement (sec. 5.2)."""
+    arm: ArmDescription = Field(default_factory=ArmDescription)
+    """The arm whose workspace and reach the grasps must lie in (sec. 5.2)."""
     frame_ring: FrameRingSettings = FrameRingSettings(capacity=2)
     """[choice] One task asks for one frame (view 0); two allow a retry without a second fetch."""
     frame_fetch_timeout_s: float = Field(10.0, gt=0)
     """Longest the service waits for a frame from the vision service's ring (s)."""
 
+
 class Detect:
     """``detect/grasps`` with the detector and the filter of the settings."""
 
-    def __init__(self, detector: AntipodalDetector, filter_config: FilterConfig, frames: FrameSource) -> None:
+    def __init__(self, detector: AntipodalDetector, filter_config: FilterConfig, arm: ArmDescription,
+                 frames: FrameSource) -> None:
         self.detector = detector
         self.filter_config = filter_config
+        self.arm = arm
         self.frames = frames
 
     @classmethod
     def from_config(cls, config: DetectConfig, fetch=None) -> "Detect":
         """``fetch`` gets the frames this service lacks (by id); without one, only frames given in full work."""
-        return cls(AntipodalDetector.from_config(config.detector), config.filter,
+        return cls(AntipodalDetector.from_config(config.detector), config.filter, config.arm,
                    FrameSource(FrameRing(config.frame_ring), fetch))
 
     def grasps(self, request: DetectRequest) -> DetectReply:
@@ -59,7 +65,7 @@ class Detect:
             detection = self.detector.detect_report(frame, request.pixel_uv, scene_points_cam=scene_cam)
         except DetectInputError as exc:
             raise BadRequest(str(exc)) from None
-        result = filter_grasps(detection.grasps, frame.T_base_cam, self.filter_config)
+        result = filter_grasps(detection.grasps, frame.T_base_cam, self.filter_config, self.arm)
         found = [Grasp(pose=Pose.from_matrix(g.T_frame_gripper, FRAME_BASE, FRAME_GRIPPER),
                        width_m=min(float(g.width_m), MAX_OPENING_M), score=float(np.clip(g.score, 0, 1)),
                        category=g.category)

@@ -33,7 +33,7 @@ import numpy as np
 from schemas import keys
 from schemas.driver import CaptureRequest
 from schemas.errors import BadRequest, HitlError, NotFound, Stopped, Unavailable
-from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.geometry import FRAME_BASE
 from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
 from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent

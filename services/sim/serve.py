@@ -25,11 +25,13 @@ import queue
 import threading
 import time
 from concurrent.futures import Future
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Callable, TypeVar
+from typing import Callable, Iterator, TypeVar
 
 import numpy as np
+import zenoh
 from pydantic import Field
 
 from schemas import keys
@@ -43,6 +45,7 @@ from services.common.frames import FrameRing, FrameRingSettings
 from services.common.main import settings_from_args
 from services.common.service import Service, stop_on_signals
 from services.common.watch import ServiceWatch
+from services.core.arm import ArmDescription
 from services.sim import world as sim_world
 from services.core.frames import RGBD, new_frame_id
 from services.sim.objects import load_object_config
@@ -70,6 +73,8 @@ class SimConfig(ServiceConfig):
     """TOML file of user mesh objects (see services/sim/objects.py)."""
     frame_ring: FrameRingSettings = FrameRingSettings(capacity=32)
     """Captured frames kept for ``camera/hand/frames`` [choice: 32 > the largest burst, 30 frames]."""
+    arm: ArmDescription = Field(default_factory=ArmDescription)
+    """The simulated arm: its workspace and limits, enforced on every command."""
 
 
 def _card_motion(before: np.ndarray | None, after: np.ndarray) -> CardMotion | None:
@@ -79,22 +84,13 @@ def _card_motion(before: np.ndarray | None, after: np.ndarray) -> CardMotion | N
     return CardMotion(translation_m=translation_m, rotation_rad=rotation_rad, tilt_m=tilt_m)
 
 
-def state_message(s: sim_world.ArmState) -> ArmState:
-    return ArmState(stamp_s=s.stamp_s, T_base_gripper=Pose.from_matrix(s.T_base_gripper, FRAME_BASE, FRAME_GRIPPER),
-                    T_base_gripper_cmd=Pose.from_matrix(s.T_base_gripper_cmd, FRAME_BASE, FRAME_GRIPPER),
-                    twist_base=tuple(float(v) for v in s.twist_base), mode=s.mode, moving=s.moving,
-                    at_limit=s.at_limit, protective_stop=s.protective_stop, gripper_width_m=max(0.0, s.gripper_width_m),
-                    gripper_width_cmd_m=max(0.0, s.gripper_width_cmd_m), gripper_force_n=s.gripper_force_n,
-                    gripper_moving=s.gripper_moving, object_detected=s.object_detected)
-
-
 class SimDriver:
     """The world, its physics thread, and the handlers of the three services."""
 
     def __init__(self, config: SimConfig) -> None:
         self.config = config
         user = load_object_config(config.objects_config) if config.objects_config else {}
-        self.world = sim_world.SimWorld(user_objects=user)
+        self.world = sim_world.SimWorld(arm=config.arm, user_objects=user)
         self.world.reset(config.seed, config.objects)
         self.stopped = threading.Event()
         self._jobs: queue.Queue[tuple[Callable[[], object], Future]] = queue.Queue()
@@ -126,7 +122,7 @@ class SimDriver:
             # Catch up with the wall clock, at most 0.1 s at once (after a long render or a pause).
             self.world.step(min(now - last, 0.1))
             last = now
-            self.arm.put(state_message(self.world.arm_state()))
+            self.arm.put(self.world.arm_state())
             if frame_period and now >= next_frame:
                 self.camera.put(self._message(self.world.capture(1)[0]))
                 next_frame = now + frame_period
@@ -191,7 +187,7 @@ class SimDriver:
                 self.world.gripper(self._gripper_target(cmd), cmd.force_n)
             elif isinstance(cmd, Stop):
                 self.world.stop()
-            return state_message(self.world.arm_state())
+            return self.world.arm_state()
 
         try:
             return ArmCommandReply(state=self.in_world(execute))
@@ -241,20 +237,21 @@ def add_serve_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=serve)
 
 
-def serve(args: argparse.Namespace) -> int:
-    config, zconf = settings_from_args("python -m services.sim serve", args, SimConfig)
-    driver = SimDriver(config)
+@contextmanager
+def serving(driver: SimDriver, zconf: zenoh.Config) -> Iterator[list[Service]]:
+    """The camera, arm and sim services of ``driver`` and its physics thread, running until the
+    ``with`` block ends; then everything is closed, the world last."""
+    config = driver.config
     services = [Service(name, config, zconf) for name in ("camera", "arm", "sim")]
     driver.attach(*services)
     physics = threading.Thread(target=driver.run, name="sim-physics", daemon=True)
     watch = None
-    stop = stop_on_signals()
     try:
         for service in services:
             service.start()
         physics.start()
         watch = ServiceWatch(services[1].session, config.robot, set(config.stop_when_lost), driver.on_commander_lost)
-        stop.wait()
+        yield services
     finally:
         driver.shutdown()
         physics.join(5)
@@ -263,4 +260,11 @@ def serve(args: argparse.Namespace) -> int:
         for service in reversed(services):
             service.close()
         driver.world.close()
+
+
+def serve(args: argparse.Namespace) -> int:
+    config, zconf = settings_from_args("python -m services.sim serve", args, SimConfig)
+    stop = stop_on_signals()
+    with serving(SimDriver(config), zconf):
+        stop.wait()
     return 0

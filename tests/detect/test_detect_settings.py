@@ -33,7 +33,7 @@ def test_the_detector_and_the_filter_come_from_the_settings(request_box):
 def test_a_per_category_workspace_keeps_that_category_out(request_box):
     default = detect_with().grasps(request_box)
     category = default.grasps[0].category
-    nowhere = f'filter.per_category={{"{category}": {{"x_m": [2.0, 2.1]}}}}'
+    nowhere = f'filter.per_category={{"{category}": {{"lo_m": [2.0, -1.0, -1.0], "hi_m": [2.1, 1.0, 1.0]}}}}'
     limited = detect_with(nowhere).grasps(request_box)
     assert category not in {g.category for g in limited.grasps}
     assert {g.category for g in limited.grasps} == {g.category for g in default.grasps} - {category}

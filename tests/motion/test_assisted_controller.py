@@ -10,10 +10,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.motion.assisted import (AssistedController, AssistedInputError, Mode, ObjectFrame, PregraspTarget,
                                       gripper_pose, pregrasp_pose)
 from services.motion.assisted import controller as controller_module
-from services.motion.assisted.params import DEFAULT_ASSIST as P, GAMMA_RAD, PREGRASP_DISTANCE_M, AssistParams
+from services.motion.assisted.params import DEFAULT_ASSIST as P, GAMMA_RAD, AssistParams
 from services.motion.assisted.sphere import angular_jacobian_printed, linear_jacobian
 
 POINT = np.array([0.5, 0.2, 0.05])

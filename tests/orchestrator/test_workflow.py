@@ -27,7 +27,6 @@ from services.sim.meshes import mesh_of_spec
 from tests.conftest import REPO, wait_for_token
 from tests.sim.test_sim_service import StateLog
 
-import services.detect.wiring as detect_wiring
 import services.motion.wiring as motion_wiring
 import services.orchestrator.wiring as orchestrator_wiring
 import services.refine.wiring as refine_wiring

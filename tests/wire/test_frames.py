@@ -15,7 +15,7 @@ from schemas.sensing import Intrinsics, RGBDFrame
 from schemas.sim import GroundTruth, GroundTruthRequest
 from schemas.vision import DetectReply, DetectRequest, SceneReply, SceneRequest
 from services.common.client import call
-from services.common.config import ServiceConfig, client_of
+from services.common.config import client_of
 from services.common.frames import FrameRing, FrameRingSettings, FrameSource
 from services.common.service import Service
 from services.motion.wiring import MotionConfig

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from services.common.client import call
 from services.common.config import ServiceConfig, client_of
 from services.common.service import Service
 from services.common.shm import ShmPayloads, ShmSettings
+from services.common.watch import ServiceWatch
 
 ECHO = QuerySpec("testsvc", "echo", PointCloud, PointCloud, "returns the cloud it got")
 FAIL = QuerySpec("testsvc", "fail", PointCloud, PointCloud, "raises inside the handler")
@@ -40,13 +42,26 @@ def slow(cloud: PointCloud) -> PointCloud:
     return cloud
 
 
+@contextmanager
+def running(svc: Service, session: zenoh.Session):
+    """The service started and seen by ``session``: its token (declared last) has come through the
+    router, so its queryables have too (a call right after start() found no queryable under load)."""
+    with svc:
+        watch = ServiceWatch(session, svc.config.robot)
+        try:
+            assert not watch.wait_for({svc.name}, 10.0), f"{svc.name} never came alive"
+        finally:
+            watch.close()
+        yield svc
+
+
 @pytest.fixture
-def service(router: str):
+def service(router: str, session: zenoh.Session):
     svc = Service("testsvc", ServiceConfig(max_payload_bytes=32 * 1024 * 1024), client_of(router))
     svc.query(ECHO, echo)
     svc.query(FAIL, fail)
     svc.query(SLOW, slow)
-    with svc:
+    with running(svc, session):
         yield svc
 
 
@@ -113,7 +128,7 @@ def test_16_mb_array_round_trips(service, session):
 def test_oversize_request_gets_bad_request(router, session):
     svc = Service("testsvc", ServiceConfig(max_payload_bytes=1000), client_of(router))
     svc.query(ECHO, echo)
-    with svc:
+    with running(svc, session):
         with pytest.raises(RemoteError, match="exceeds the limit of 1000 bytes") as err:
             call(session, ECHO.key("demo"), cloud(200), PointCloud)
         assert err.value.code == ErrorCode.BAD_REQUEST
@@ -148,7 +163,7 @@ def test_liveliness_token_held_while_running_and_gone_after_close(router, sessio
 def test_robot_name_separates_key_spaces(router, session):
     svc = Service("testsvc", ServiceConfig(robot="arm2"), client_of(router))
     svc.query(ECHO, echo)
-    with svc:
+    with running(svc, session):
         assert call(session, ECHO.key("arm2"), cloud(), PointCloud).frame == "base"
         with pytest.raises(Unavailable):
             call(session, ECHO.key("demo"), cloud(), PointCloud)
@@ -165,7 +180,7 @@ def test_large_replies_and_requests_come_from_shared_memory(router, session):
     svc = Service("testsvc", ServiceConfig(shm={"threshold_bytes": 64 * 1024}), client_of(router))
     svc.query(ECHO, echo)
     payloads = ShmPayloads(ShmSettings(threshold_bytes=64 * 1024))
-    with svc:
+    with running(svc, session):
         small, large = cloud(10), cloud(100_000)            # 0.1 kB and 1.2 MB
         assert call(session, ECHO.key("demo"), small, PointCloud, shm=payloads).points_m.shape == (10, 3)
         assert (svc.shm.shm_payloads, payloads.shm_payloads) == (0, 0)
@@ -177,7 +192,7 @@ def test_large_replies_and_requests_come_from_shared_memory(router, session):
 def test_shared_memory_off_sends_bytes(router, session):
     off = Service("testsvc", ServiceConfig(shm={"enabled": False}), client_of(router))
     off.query(ECHO, echo)
-    with off:
+    with running(off, session):
         payloads = ShmPayloads(ShmSettings(enabled=False))
         big = cloud(100_000)
         np.testing.assert_array_equal(call(session, ECHO.key("demo"), big, PointCloud, shm=payloads).points_m, big.points_m)
