@@ -52,6 +52,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.core.collision import GripperBoxes, any_point_in_boxes, gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.core.support import SupportPlane, fit_support_plane
@@ -117,9 +118,9 @@ class AntipodalConfig(BaseModel):
     min_contact_width_m: float = Field(0.002, ge=0.0, le=0.08)
     """[choice] narrowest graspable part: below one cell, so that a cup's 3 mm wall (one cell of
     the height map) still gives a rim grasp with one finger inside."""
-    approach_sweep_m: float = Field(0.10, ge=0.0, le=0.5)
-    """[choice] the gripper moves straight along its approach over this last stretch (the
-    pre-grasp offset of the simulated trial): the boxes are swept back by it."""
+    approach_sweep_m: float = Field(PREGRASP_DISTANCE_M, ge=0.0, le=0.5)
+    """The gripper moves straight along its approach over this last stretch (the arm description's
+    pre-grasp distance, services/core/arm.py [diss. 7.2]): the boxes are swept back by it."""
     friction_coefficient: float = Field(0.5, gt=0.0, le=2.0)
     """[choice] mu of the friction cone: a cautious value for household plastic, cardboard and glass
     on the 2F-85's pads (cone half-angle 26.6 deg)."""
