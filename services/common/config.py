@@ -23,7 +23,7 @@ import argparse
 import json
 import tomllib
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Sequence, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -81,8 +81,9 @@ def add_zenoh_flags(parser: argparse.ArgumentParser) -> None:
 
 def add_settings_flags(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("service settings")
-    group.add_argument("--settings", type=Path, default=None, metavar="FILE",
-                       help="the service's typed config (TOML or JSON)")
+    group.add_argument("--settings", type=Path, action="append", default=[], metavar="FILE",
+                       help="the service's typed config (TOML or JSON); repeatable: a later file's values "
+                            "override an earlier one's, table by table (e.g. the robot's arm.toml, then the service's)")
     group.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                        help="override one setting, e.g. --set robot=arm2 or --set refinement.score_threshold=0.9 "
                             "(dotted keys reach nested parameter groups; repeatable)")
@@ -128,11 +129,14 @@ def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait
     return conf
 
 
-def load_settings(config_type: type[C], file: Path | None = None, overrides: list[str] = ()) -> C:
-    """The typed config from a file plus ``key=value`` overrides, or :class:`ConfigError`."""
+def load_settings(config_type: type[C], files: Path | Sequence[Path] | None = None, overrides: list[str] = ()) -> C:
+    """The typed config from settings files (merged in order: a later file's value wins, tables are
+    merged key by key) plus ``key=value`` overrides, or :class:`ConfigError`."""
+    paths = [] if files is None else [files] if isinstance(files, (str, Path)) else list(files)
     data: dict[str, Any] = {}
-    if file is not None:
-        data = _read_settings_file(file)
+    for path in paths:
+        _merge(data, _read_settings_file(path))
+    file = ", ".join(map(str, paths))
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep or not key:
@@ -174,6 +178,14 @@ def _read_settings_file(file: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ConfigError(f"settings file {file} must hold a table/object at the top")
     return data
+
+
+def _merge(into: dict[str, Any], data: dict[str, Any]) -> None:
+    for key, value in data.items():
+        if isinstance(value, dict) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = value
 
 
 def _parse_value(raw: str) -> Any:

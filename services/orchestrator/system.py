@@ -13,7 +13,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from schemas.keys import check_chunk
 
@@ -52,16 +52,17 @@ class ServiceEntry(_Entry):
     """Service names the process serves (its liveliness tokens)."""
     needs: tuple[str, ...] = ()
     """Services it calls."""
-    settings: str
-    """Its settings file, relative to deploy/."""
+    settings: tuple[str, ...] = Field(min_length=1)
+    """Its settings files, relative to deploy/, in the order they are read (a later one's values win):
+    the robot's own (``arm.toml``, for every service that checks arm poses) before the service's."""
 
     @property
-    def settings_path(self) -> Path:
-        return DEPLOY_DIR / self.settings
+    def settings_paths(self) -> list[Path]:
+        return [DEPLOY_DIR / s for s in self.settings]
 
     def module_args(self) -> list[str]:
-        """What follows ``python -m``: the module, its arguments and its settings file."""
-        return [self.module, *self.args, "--settings", str(self.settings_path)]
+        """What follows ``python -m``: the module, its arguments and its settings files."""
+        return [self.module, *self.args, *(a for p in self.settings_paths for a in ("--settings", str(p)))]
 
 
 class System(_Entry):
@@ -153,7 +154,8 @@ command={' '.join(router)}
 """ + _PROGRAM_TAIL.format(priority=10, name="router")]
     for name, entry in system.on(machine).items():
         command = (f"%(ENV_HITL_BIN)s/python -m {' '.join([entry.module, *entry.args])} --connect %(ENV_HITL_ROUTER)s "
-                   f"--settings %(ENV_HITL_REPO)s/deploy/{entry.settings} --set robot=%(ENV_HITL_ROBOT)s")
+                   + "".join(f"--settings %(ENV_HITL_REPO)s/deploy/{f} " for f in entry.settings)
+                   + "--set robot=%(ENV_HITL_ROBOT)s")
         out.append(f"; {name}: {entry.description}\n[program:{name}]\ncommand={command}\n"
                    + _PROGRAM_TAIL.format(priority=20, name=name))
     return "\n".join(out)

@@ -42,8 +42,9 @@ def test_every_settings_file_loads_in_its_service():
         assert rc == 0, f"{name}: {err}"
         effective = json.loads(out)
         assert effective["robot"] == "demo"
-        written = tomllib.loads(SYSTEM.services[name].settings_path.read_text())
-        assert written and _subset(written, effective), f"{name}: {written} not in {effective}"
+        for path in SYSTEM.services[name].settings_paths:
+            written = tomllib.loads(path.read_text())
+            assert written and _subset(written, effective), f"{name}, {path.name}: {written} not in {effective}"
 
 
 def _subset(written, effective) -> bool:
@@ -61,6 +62,20 @@ def test_the_files_values_reach_the_settings():
     assert json.loads(out)["refinement"]["score_threshold"] == 0.95   # ... which is read
 
 
+def test_every_service_that_checks_arm_poses_reads_the_one_arm_file():
+    """Motion, detect and the simulated world agree on the arm: all read deploy/arm.toml, and a
+    value there reaches each of them."""
+    users = [name for name, entry in SYSTEM.services.items() if "arm.toml" in entry.settings]
+    assert set(users) == {"motion", "detect", "sim"}
+    arms = {}
+    for name in users:
+        rc, out, err = finish(start(name, "--set", "arm.reach_m=0.85"))
+        assert rc == 0, f"{name}: {err}"
+        arms[name] = json.loads(out)["arm"]
+    assert arms["motion"] == arms["detect"] == arms["sim"] and arms["motion"]["reach_m"] == 0.85
+    assert arms["motion"]["workspace"] == tomllib.loads((SYSTEM.services["motion"].settings_paths[0]).read_text())["arm"]["workspace"]
+
+
 def test_a_bad_value_stops_each_service_naming_the_field():
     procs = {name: start(name, "--set", BAD_VALUES[name][0]) for name in SYSTEM.services}
     for name, proc in procs.items():
@@ -72,7 +87,7 @@ def test_a_bad_value_stops_each_service_naming_the_field():
 def test_a_bad_value_in_a_file_names_the_file_and_the_field(tmp_path):
     entry = SYSTEM.services["refine"]
     bad = tmp_path / "refine.toml"
-    bad.write_text(entry.settings_path.read_text().replace("score_threshold = 0.95", "score_threshold = 1.5"))
+    bad.write_text(entry.settings_paths[-1].read_text().replace("score_threshold = 0.95", "score_threshold = 1.5"))
     proc = subprocess.run([sys.executable, "-m", "services.refine", "--settings", str(bad), "--check-settings"],
                           cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2

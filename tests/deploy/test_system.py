@@ -22,9 +22,10 @@ def test_the_supervisord_configs_are_rendered_from_system_toml(described):
 
 def test_each_program_reads_its_settings_file_and_every_machine_its_router(described):
     for name, entry in described.services.items():
-        assert entry.settings_path.is_file(), name
+        assert all(path.is_file() for path in entry.settings_paths), name
         conf = supervisord_path(entry.machine).read_text()
-        assert f"[program:{name}]" in conf and f"--settings %(ENV_HITL_REPO)s/deploy/{entry.settings}" in conf
+        flags = "".join(f"--settings %(ENV_HITL_REPO)s/deploy/{f} " for f in entry.settings)
+        assert f"[program:{name}]" in conf and flags in conf, name
     for machine in described.machines.values():
         assert (system.DEPLOY_DIR / machine.router_config).is_file()
 
@@ -43,7 +44,8 @@ def test_the_demo_starts_every_process_of_the_system(described):
     for name, (module_args, holds) in processes.items():
         entry = described.services[name]
         assert module_args[0] == entry.module and holds == entry.holds
-        assert module_args[module_args.index("--settings") + 1] == str(entry.settings_path)
+        assert [module_args[i + 1] for i, a in enumerate(module_args) if a == "--settings"] == \
+            [str(p) for p in entry.settings_paths]
 
 
 @pytest.mark.parametrize("change, needle", [

@@ -72,6 +72,22 @@ def test_nested_groups_from_a_file_and_overrides(tmp_path: Path):
     assert load_settings(_Config, again) == config
 
 
+def test_later_settings_files_win_table_by_table(tmp_path: Path):
+    """A robot's file (say deploy/arm.toml) then a service's: both are read, the later one's values
+    win, and a table is merged key by key, not replaced."""
+    robot, service = tmp_path / "arm.toml", tmp_path / "service.toml"
+    robot.write_text("queue_depth = 4\n[group]\nlimit_m = 0.2\nsteps = 7\n")
+    service.write_text("queue_depth = 8\n[group]\nsteps = 9\n")
+    config = load_settings(_Config, [robot, service])
+    assert config.queue_depth == 8 and config.group == _Group(limit_m=0.2, steps=9)
+    parser = argparse.ArgumentParser()
+    add_settings_flags(parser)
+    assert parser.parse_args(["--settings", str(robot), "--settings", str(service)]).settings == [robot, service]
+    service.write_text("[group]\nlimit_m = -1\n")
+    with pytest.raises(ConfigError, match=f"in {robot}, {service}: group: limit_m must be > 0"):
+        load_settings(_Config, [robot, service])
+
+
 @pytest.mark.parametrize("overrides, message", [
     (["group.limit_m=-1"], "group: limit_m must be > 0, got -1.0"),
     (["group.limti_m=1"], "group.limti_m: unknown setting"),
