@@ -7,26 +7,28 @@ frame for point cloud combination" (sec. 4.3, Fig. 4.9). Per view (usually the t
 poses of sec. 8.3.1):
 
   1. deproject the depth image and move it into B with the frame's ``T_base_cam``;
-  2. keep the points within :data:`CROP_RADIUS_M` of the selected point (in B);
-  3. voxel-downsample (:data:`VOXEL_M`), drop statistical outliers (the flying pixels at depth
+  2. keep the points within ``crop_radius_m`` of the selected point (in B);
+  3. voxel-downsample (``voxel_m``), drop statistical outliers (the flying pixels at depth
      edges), estimate normals turned towards that view's camera (open3d).
 
 Then, when ``align`` is on, every further view is registered to the first by point-to-plane ICP
-(coarse to fine, :data:`ALIGN_DISTANCES_M`), only along the directions the surfaces pin down
+(coarse to fine, ``align_distances_m``), only along the directions the surfaces pin down
 (:func:`_icp_observable`): "the accuracy ... mainly depends on the accuracy of
 the camera sensors and the camera-robot calibration" (sec. 4.3), and ICP takes out the few mm a
 calibration or the arm's kinematics leave. The residual is measured before and after, as the
 median point-to-plane distance of a view's points to the first view's surface where they overlap.
-A correction larger than :data:`MAX_CORRECTION_M` / :data:`MAX_CORRECTION_DEG`, or one that does
-not lower the residual by :data:`ALIGN_MIN_GAIN_M`, is refused (ICP slid along the table or round a
+A correction larger than ``max_correction_m`` / ``max_correction_deg``, or one that does not
+lower the residual by ``align_min_gain_m``, is refused (ICP slid along the table or round a
 cylinder) and the camera poses are kept.
 
 The result is the scene cloud in B (object and its surroundings: what the grasp detector and the
 refinement's collision checks need) and, when per-view object masks are given, the object's own
-points. Bad input raises :class:`FusionError`.
+points. Bad input raises :class:`FusionError`. The names in ``quotes`` above are the fields of
+:class:`FusionParams`, ``[fusion]`` in the vision service's settings.
 """
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -39,61 +41,82 @@ from scipy.spatial.transform import Rotation
 
 from services.core.frames import RGBD
 
-CROP_RADIUS_M = 0.15
-"""[choice] Radius of the crop around the selected point. Sec. 4.3 keeps "the point cloud around the
-user-selected point and within the gripper's grasp region"; which region is the detector's to say,
-so the fused scene must hold every surface the gripper can meet: the pre-grasp distance of sec. 7.2
-(0.1 m) plus half the 2F-85 stroke (0.0425 m), rounded up. Objects up to 30 cm across fit."""
 
-VOXEL_M = 0.002
-"""[choice] Voxel of the fused cloud: the point spacing the refinement's bins assume (2 to 3 mm,
-services/refine/refinement/params.py), about the D435's depth noise at 0.5 m."""
+@dataclass(frozen=True)
+class FusionParams:
+    """The fusion's parameters; ``[fusion]`` in the vision service's settings."""
 
-OUTLIER_NEIGHBOURS = 20
-OUTLIER_STD_RATIO = 2.0
-"""Statistical outlier removal: a point whose mean distance to its 20 neighbours is more than 2
-standard deviations above the average is dropped (open3d's documented example values)."""
+    crop_radius_m: float = 0.15
+    """[choice] Radius of the crop around the selected point. Sec. 4.3 keeps "the point cloud around the
+    user-selected point and within the gripper's grasp region"; which region is the detector's to say,
+    so the fused scene must hold every surface the gripper can meet: the pre-grasp distance of sec. 7.2
+    (0.1 m) plus half the 2F-85 stroke (0.0425 m), rounded up. Objects up to 30 cm across fit."""
+    voxel_m: float = 0.002
+    """[choice] Voxel of the fused cloud: the point spacing the refinement's bins assume (2 to 3 mm,
+    services/refine/refinement/params.py), about the D435's depth noise at 0.5 m."""
+    outlier_neighbours: int = 20
+    """Statistical outlier removal: a point whose mean distance to its 20 neighbours is more than ..."""
+    outlier_std_ratio: float = 2.0
+    """... 2 standard deviations above the average is dropped (open3d's documented example values)."""
+    normal_radius_voxels: float = 4.0
+    """[choice] Normal estimation radius in voxels: each normal fits a plane to about 10 to 30 points ..."""
+    normal_max_neighbours: int = 30
+    """... and to at most this many (open3d's documented example value)."""
+    align_distances_m: tuple[float, ...] = (0.02, 0.008, 0.004)
+    """[choice] Correspondence distances of the coarse-to-fine ICP between views, widest first: the first
+    takes in a camera pose off by up to 2 cm (a 1 deg calibration error moves a point 0.5 m away by
+    9 mm), the last only the depth noise (about 3 sigma at 0.5 m). Each stage runs on the clouds thinned
+    to half its distance (10, 4, 2 mm voxels): the wide stages need no fine points, and cost 8 times less."""
+    align_min_gain_m: float = 0.001
+    """[choice] A correction is applied only when it lowers the residual by at least 1 mm. Below that the
+    views already agree to the depth noise, and ICP only slides along the directions the scene does not
+    pin down: measured on a mug on the table (a cylinder on a plane), 26 mm of slide at no gain."""
+    icp_iterations: int = 30
+    """Iteration cap per stage (open3d's default)."""
+    icp_converged_m: float = 1e-4
+    """A stage stops when its step moves the points by less than 0.1 mm, a tenth of the depth noise."""
+    degenerate_eigen_ratio: float = 0.01
+    """[choice] An ICP direction whose eigenvalue is under 1 % of the largest is left alone: the
+    surfaces hardly pin it down, so an update there fits the noise, not the views. A plane leaves
+    three directions at 0; measured on a mug on the table (tests/vision/test_fusion.py), the turn about
+    the mug's axis had 0.002 to 0.003 of the largest, the next direction 0.045 or more."""
+    max_correction_m: float = 0.03
+    """[choice] Largest view correction accepted, its shift ..."""
+    max_correction_deg: float = 5.0
+    """... and its turn: beyond what a calibrated arm is off by, a larger one means ICP slid along a
+    plane or onto another object."""
+    min_view_points: int = 100
+    """A view with fewer points than this in the crop is refused: it holds no surface worth fusing
+    (also the fewest ICP correspondences a step is solved from)."""
 
-NORMAL_RADIUS_VOXELS = 4
-"""[choice] Normal estimation radius in voxels: each normal fits a plane to about 10 to 30 points."""
+    def __post_init__(self) -> None:
+        for name in ("crop_radius_m", "voxel_m", "outlier_std_ratio", "normal_radius_voxels", "align_min_gain_m",
+                     "icp_converged_m", "max_correction_m", "max_correction_deg"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not self.voxel_m < self.crop_radius_m:
+            raise ValueError(f"voxel_m must be smaller than crop_radius_m ({self.crop_radius_m} m), got {self.voxel_m!r}")
+        for name, least in (("outlier_neighbours", 1), ("normal_max_neighbours", 3), ("icp_iterations", 1),
+                            ("min_view_points", 6)):   # a normal fits a plane to 3 points; ICP solves 6 unknowns
+            if not getattr(self, name) >= least:
+                raise ValueError(f"{name} must be >= {least}, got {getattr(self, name)!r}")
+        distances = self.align_distances_m
+        if not (distances and all(math.isfinite(d) and d > 0 for d in distances)
+                and all(a >= b for a, b in zip(distances, distances[1:]))):
+            raise ValueError(f"align_distances_m must be distances > 0, widest first, got {distances!r}")
+        if not 0 <= self.degenerate_eigen_ratio < 1:
+            raise ValueError(f"degenerate_eigen_ratio must be in [0, 1), got {self.degenerate_eigen_ratio!r}")
+        if not self.max_correction_deg <= 180:
+            raise ValueError(f"max_correction_deg must be at most 180, got {self.max_correction_deg!r}")
 
-NORMAL_MAX_NEIGHBOURS = 30
 
-ALIGN_DISTANCES_M = (0.02, 0.008, 0.004)
-"""[choice] Correspondence distances of the coarse-to-fine ICP between views: the first takes in a
-camera pose off by up to 2 cm (a 1 deg calibration error moves a point 0.5 m away by 9 mm), the
-last only the depth noise (about 3 sigma at 0.5 m). Each stage runs on the clouds thinned to half
-its distance (10, 4, 2 mm voxels): the wide stages need no fine points, and cost 8 times less."""
-
-ALIGN_MIN_GAIN_M = 0.001
-"""[choice] A correction is applied only when it lowers the residual by at least 1 mm. Below that the
-views already agree to the depth noise, and ICP only slides along the directions the scene does not
-pin down: measured on a mug on the table (a cylinder on a plane), 26 mm of slide at no gain."""
-
-ICP_ITERATIONS = 30
-"""Iteration cap per stage (open3d's default)."""
-
-ICP_CONVERGED_M = 1e-4
-"""A stage stops when its step moves the points by less than 0.1 mm, a tenth of the depth noise."""
-
-DEGENERATE_EIGEN_RATIO = 0.01
-"""[choice] An ICP direction whose eigenvalue is under 1 % of the largest is left alone: the
-surfaces hardly pin it down, so an update there fits the noise, not the views. A plane leaves
-three directions at 0; measured on a mug on the table (tests/vision/test_fusion.py), the turn about
-the mug's axis had 0.002 to 0.003 of the largest, the next direction 0.045 or more."""
-
-MAX_CORRECTION_M = 0.03
-MAX_CORRECTION_DEG = 5.0
-"""[choice] Largest view correction accepted: beyond what a calibrated arm is off by, a larger one
-means ICP slid along a plane or onto another object."""
-
-MIN_VIEW_POINTS = 100
-"""A view with fewer points than this in the crop is refused: it holds no surface worth fusing."""
+DEFAULT_FUSION = FusionParams()
 
 
 class ViewCache:
     """The last few views' processed crops (step 3 above), keyed by the frame's id, the crop
-    centre, radius and voxel: a view prepared while the arm moves on (``vision/scene`` with view 0
+    centre and the parameters: a view prepared while the arm moves on (``vision/scene`` with view 0
     alone) is not processed again when both views are fused. Entries are copied in and out. A frame
     id names one frame's pixels and camera pose (``services/core/frames.py``), so no hashing."""
 
@@ -104,18 +127,19 @@ class ViewCache:
         self.hits = 0
 
     @staticmethod
-    def key(frame: RGBD, center: np.ndarray, radius: float, voxel_m: float) -> tuple:
-        return frame.frame_id, tuple(np.round(center, 6)), float(radius), float(voxel_m)
+    def key(frame: RGBD, center: np.ndarray, params: FusionParams) -> tuple:
+        return frame.frame_id, tuple(np.round(center, 6)), params
 
-    def view(self, frame: RGBD, center: np.ndarray, radius: float, voxel_m: float, index: int) -> o3d.geometry.PointCloud:
-        key = self.key(frame, center, radius, voxel_m)
+    def view(self, frame: RGBD, center: np.ndarray, index: int, params: FusionParams = DEFAULT_FUSION
+             ) -> o3d.geometry.PointCloud:
+        key = self.key(frame, center, params)
         with self._lock:
             cached = self._entries.get(key)
             if cached is not None:
                 self._entries.move_to_end(key)
                 self.hits += 1
                 return o3d.geometry.PointCloud(cached)
-        view = _view_cloud(frame, center, radius, voxel_m, index)
+        view = _view_cloud(frame, center, index, params)
         with self._lock:
             self._entries[key] = o3d.geometry.PointCloud(view)
             while len(self._entries) > self.size:
@@ -135,7 +159,7 @@ class ViewAlignment:
     applied: bool               # False when refused (or align off); correction is then the identity
     residual_before_m: float    # median point-to-plane distance to the first view where they overlap
     residual_after_m: float
-    overlap: float              # fraction of the view's points within ALIGN_DISTANCES_M[0] of the first view
+    overlap: float              # fraction of the view's points within align_distances_m[0] of the first view
 
 
 @dataclass(frozen=True)
@@ -156,8 +180,8 @@ class FusedCloud:
 
 
 def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
-               masks: Sequence[np.ndarray | None] | None = None, crop_radius_m: float = CROP_RADIUS_M,
-               voxel_m: float = VOXEL_M, align: bool = True, cache: ViewCache | None = None) -> FusedCloud:
+               masks: Sequence[np.ndarray | None] | None = None, align: bool = True, cache: ViewCache | None = None,
+               params: FusionParams = DEFAULT_FUSION) -> FusedCloud:
     """Fuse the views' clouds around ``center_base`` (the selected point in B, metres).
 
     ``masks``: per frame an (H, W) object mask or None; the object's points are returned apart too.
@@ -169,8 +193,6 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     center = np.asarray(center_base, dtype=np.float64)
     if center.shape != (3,) or not np.isfinite(center).all():
         raise FusionError(f"center_base must be 3 finite numbers (metres in B), got {center_base!r}")
-    if not (np.isfinite(crop_radius_m) and crop_radius_m > 0 and np.isfinite(voxel_m) and 0 < voxel_m < crop_radius_m):
-        raise FusionError(f"need 0 < voxel_m < crop_radius_m, got voxel {voxel_m!r}, radius {crop_radius_m!r}")
     if masks is None:
         masks = [None] * len(frames)
     masks = list(masks)
@@ -181,14 +203,13 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     for i, (frame, mask) in enumerate(zip(frames, masks)):
         if frame.T_base_cam is None:
             raise FusionError(f"frame {i} has no camera pose (T_base_cam): its points cannot be placed in B")
-        views.append(cache.view(frame, center, crop_radius_m, voxel_m, i) if cache is not None
-                     else _view_cloud(frame, center, crop_radius_m, voxel_m, i))
-        objects.append(_object_points(frame, mask, center, crop_radius_m, i) if mask is not None else None)
+        views.append(cache.view(frame, center, i, params) if cache is not None else _view_cloud(frame, center, i, params))
+        objects.append(_object_points(frame, mask, center, params.crop_radius_m, i) if mask is not None else None)
 
     T_base_cam = [np.asarray(frames[0].T_base_cam, dtype=np.float64)]
     alignments = [ViewAlignment(np.eye(4), False, 0.0, 0.0, 1.0)]
     for frame, view in zip(frames[1:], views[1:]):
-        alignment = _align(view, views[0], center, crop_radius_m) if align else _unaligned(view, views[0])
+        alignment = _align(view, views[0], center, params) if align else _unaligned(view, views[0], params)
         view.transform(alignment.correction)
         alignments.append(alignment)
         T_base_cam.append(alignment.correction @ frame.T_base_cam)
@@ -196,33 +217,35 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     merged = o3d.geometry.PointCloud()
     for view in views:
         merged += view
-    merged = merged.voxel_down_sample(voxel_m)
+    merged = merged.voxel_down_sample(params.voxel_m)
     merged.normalize_normals()
     object_points = None
     if any(o is not None for o in objects):
         parts = [o @ a.correction[:3, :3].T + a.correction[:3, 3] for o, a in zip(objects, alignments) if o is not None]
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts))).voxel_down_sample(voxel_m)
-        if len(pc.points) > OUTLIER_NEIGHBOURS:
-            pc, _ = pc.remove_statistical_outlier(OUTLIER_NEIGHBOURS, OUTLIER_STD_RATIO)
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack(parts))).voxel_down_sample(params.voxel_m)
+        if len(pc.points) > params.outlier_neighbours:
+            pc, _ = pc.remove_statistical_outlier(params.outlier_neighbours, params.outlier_std_ratio)
         object_points = np.asarray(pc.points)
     return FusedCloud(points_base=np.asarray(merged.points), normals_base=np.asarray(merged.normals),
                       colors_rgb=np.round(np.asarray(merged.colors) * 255).astype(np.uint8),
                       object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments)
 
 
-def _view_cloud(frame: RGBD, center: np.ndarray, radius: float, voxel_m: float, index: int) -> o3d.geometry.PointCloud:
+def _view_cloud(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> o3d.geometry.PointCloud:
     """One view's crop in B: voxelized, outliers dropped, normals towards its camera."""
     valid = frame.depth_m > 0
     points = frame.points_base(valid)
+    radius = params.crop_radius_m
     keep = np.linalg.norm(points - center, axis=1) <= radius
-    if keep.sum() < MIN_VIEW_POINTS:
+    if keep.sum() < params.min_view_points:
         raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {radius} m of the selected point "
-                          f"{np.round(center, 3).tolist()} (at least {MIN_VIEW_POINTS}); does the camera see it?")
+                          f"{np.round(center, 3).tolist()} (at least {params.min_view_points}); does the camera see it?")
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[keep]))
     pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[valid][keep] / 255.0)
-    pc = pc.voxel_down_sample(voxel_m)
-    pc, _ = pc.remove_statistical_outlier(OUTLIER_NEIGHBOURS, OUTLIER_STD_RATIO)
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(NORMAL_RADIUS_VOXELS * voxel_m, NORMAL_MAX_NEIGHBOURS))
+    pc = pc.voxel_down_sample(params.voxel_m)
+    pc, _ = pc.remove_statistical_outlier(params.outlier_neighbours, params.outlier_std_ratio)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius_voxels * params.voxel_m,
+                                                             params.normal_max_neighbours))
     pc.orient_normals_towards_camera_location(frame.T_base_cam[:3, 3])
     return pc
 
@@ -236,53 +259,54 @@ def _object_points(frame: RGBD, mask: np.ndarray, center: np.ndarray, radius: fl
 
 
 def _align(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, center: np.ndarray,
-           radius: float) -> ViewAlignment:
+           params: FusionParams) -> ViewAlignment:
     """Degeneracy-aware point-to-plane ICP of ``view`` onto ``first``, coarse to fine; refused when
     implausible or of no gain (see the module docstring)."""
-    before, overlap_before = residual(view, first, np.eye(4))
+    before, overlap_before = residual(view, first, np.eye(4), params)
     T = np.eye(4)
-    for distance in ALIGN_DISTANCES_M:
+    for distance in params.align_distances_m:
         source, target = _thinned(view, distance / 2), _thinned(first, distance / 2)
         T = _icp_observable(np.asarray(source.points), np.asarray(target.points), np.asarray(target.normals),
-                            T, distance, center, radius)
-    after, overlap = residual(view, first, T)
+                            T, distance, center, params)
+    after, overlap = residual(view, first, T, params)
     angle_deg = np.degrees(Rotation.from_matrix(T[:3, :3]).magnitude())
-    plausible = np.linalg.norm(T[:3, 3]) <= MAX_CORRECTION_M and angle_deg <= MAX_CORRECTION_DEG
-    if not plausible or after > before - ALIGN_MIN_GAIN_M:
+    plausible = np.linalg.norm(T[:3, 3]) <= params.max_correction_m and angle_deg <= params.max_correction_deg
+    if not plausible or after > before - params.align_min_gain_m:
         return ViewAlignment(np.eye(4), False, before, before, overlap_before)
     return ViewAlignment(T, True, before, after, overlap)
 
 
 def _icp_observable(source: np.ndarray, target: np.ndarray, normals: np.ndarray, T: np.ndarray, distance: float,
-                    center: np.ndarray, radius: float) -> np.ndarray:
+                    center: np.ndarray, params: FusionParams) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton, small-angle steps) that moves only along the directions
     the surfaces pin down.
 
     open3d's ICP solves every direction, and where the scene is symmetric (a cylinder on a plane)
     the solution slides freely: measured 27 deg round a mug's axis with the residual unchanged.
     Here each step solves the 6 x 6 normal equations in their eigenbasis and leaves out directions
-    whose eigenvalue is below DEGENERATE_EIGEN_RATIO of the largest (Zhang et al., "On degeneracy
+    whose eigenvalue is below ``degenerate_eigen_ratio`` of the largest (Zhang et al., "On degeneracy
     of optimization-based state estimation problems", ICRA 2016): there the camera pose, the prior,
     stands. Rotations are taken about the crop centre and scaled by the crop radius, so a unit of
     rotation moves the points as far as a unit of translation and the eigenvalues compare."""
     tree = cKDTree(target)
-    for _ in range(ICP_ITERATIONS):
+    radius = params.crop_radius_m
+    for _ in range(params.icp_iterations):
         moved = source @ T[:3, :3].T + T[:3, 3]
         d, index = tree.query(moved, distance_upper_bound=distance)
         near = np.isfinite(d)
-        if near.sum() < MIN_VIEW_POINTS:
+        if near.sum() < params.min_view_points:
             break
         p, q, n = moved[near], target[index[near]], normals[index[near]]
         J = np.hstack([np.cross(p - center, n) / radius, n])       # d(residual) / d(rotation * radius, translation)
         r = np.einsum("ij,ij->i", p - q, n)
         eigenvalues, V = np.linalg.eigh(J.T @ J)
-        keep = eigenvalues > DEGENERATE_EIGEN_RATIO * eigenvalues[-1]
+        keep = eigenvalues > params.degenerate_eigen_ratio * eigenvalues[-1]
         x = -V[:, keep] @ ((V[:, keep].T @ (J.T @ r)) / eigenvalues[keep])
         step = np.eye(4)
         step[:3, :3] = Rotation.from_rotvec(x[:3] / radius).as_matrix()
         step[:3, 3] = center + x[3:] - step[:3, :3] @ center          # the rotation is about the crop centre
         T = step @ T
-        if np.linalg.norm(x) < ICP_CONVERGED_M:
+        if np.linalg.norm(x) < params.icp_converged_m:
             break
     return T
 
@@ -293,17 +317,18 @@ def _thinned(pc: o3d.geometry.PointCloud, voxel_m: float) -> o3d.geometry.PointC
     return out
 
 
-def _unaligned(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud) -> ViewAlignment:
-    before, overlap = residual(view, first, np.eye(4))
+def _unaligned(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, params: FusionParams) -> ViewAlignment:
+    before, overlap = residual(view, first, np.eye(4), params)
     return ViewAlignment(np.eye(4), False, before, before, overlap)
 
 
-def residual(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, T: np.ndarray) -> tuple[float, float]:
+def residual(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, T: np.ndarray,
+             params: FusionParams = DEFAULT_FUSION) -> tuple[float, float]:
     """(median point-to-plane distance, overlap fraction) of ``view`` moved by T against ``first``'s
     surface, over the view's points within the first (widest) ICP distance of it. Point-to-plane, because
     the distance between two samplings of one surface is not zero point to point."""
     points = np.asarray(view.points) @ T[:3, :3].T + T[:3, 3]
-    distance, nearest = cKDTree(np.asarray(first.points)).query(points, distance_upper_bound=ALIGN_DISTANCES_M[0])
+    distance, nearest = cKDTree(np.asarray(first.points)).query(points, distance_upper_bound=params.align_distances_m[0])
     near = np.isfinite(distance)
     if not near.any():
         return float("inf"), 0.0

@@ -27,7 +27,7 @@ from services.common.config import ServiceConfig
 from services.common.frames import FrameRing, FrameRingSettings, FrameSource, camera_of, fetch_over
 from services.common.service import Service
 from services.core.frames import RGBD
-from services.vision.fusion import FusionError, ViewCache, fuse_views
+from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views
 from services.vision.known import AcceptLimits, ObjectDatabase
 from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
@@ -56,14 +56,15 @@ def selected_point(frame: RGBD, pixel_uv: tuple[float, float]) -> np.ndarray:
     return frame.T_base_cam[:3, :3] @ p_cam + frame.T_base_cam[:3, 3]
 
 
-def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = None) -> SceneReply:
-    """``request.views`` resolved to ``frames``."""
+def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = None,
+          params: FusionParams = DEFAULT_FUSION) -> SceneReply:
+    """``request.views`` resolved to ``frames``, fused with ``params``."""
     if request.mask is not None and request.mask.shape != frames[0].shape:
         raise BadRequest(f"mask shape {request.mask.shape} differs from the image's {frames[0].shape}", field="mask")
     point = selected_point(frames[0], request.pixel_uv)
     masks = [request.mask] + [None] * (len(frames) - 1) if request.mask is not None else None
     try:
-        fused = fuse_views(frames, point, masks=masks, cache=cache)
+        fused = fuse_views(frames, point, masks=masks, cache=cache, params=params)
         obj = fused.object_points_base if fused.object_points_base is not None else object_points_near(fused.points_base, point)
     except FusionError as exc:
         raise BadRequest(str(exc)) from None
@@ -86,6 +87,8 @@ class VisionConfig(ServiceConfig):
     """Thresholds of the ``model_free`` backend (services/vision/segmentation/model_free.py)."""
     locate: AcceptLimits = Field(default_factory=AcceptLimits)
     """When a known object's located pose is suggested as accepted (services/vision/known/pose.py)."""
+    fusion: FusionParams = Field(default_factory=FusionParams)
+    """The two-view fusion of ``vision/scene``: crop, voxel, ICP alignment (services/vision/fusion.py)."""
     object_db: Path | None = None
     """The known-object database folder; None: ``$HITL_OBJECT_DB``, else ``~/.local/share/hitl/objects``."""
     capture_timeout_s: float = Field(10.0, gt=0, le=120)
@@ -131,7 +134,8 @@ class Vision:
         return burst
 
     def scene(self, request: SceneRequest) -> SceneReply:
-        return scene(request, [RGBD.from_message(f) for f in self.frames.resolve(request.views)], self.views)
+        return scene(request, [RGBD.from_message(f) for f in self.frames.resolve(request.views)], self.views,
+                     self.config.fusion)
 
     def segment(self, request: SegmentRequest) -> SegmentReply:
         messages = self._burst(request.frames, request.n_frames)

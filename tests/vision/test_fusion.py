@@ -1,6 +1,6 @@
 """Two-view fusion (sec. 4.3) on frames of the simulated world: the views land on the true surfaces
 in the base frame, a second camera pose that is off by millimetres and a degree is aligned back
-by ICP, and bad input gets FusionError."""
+by ICP, and bad input gets FusionError. The parameters are the vision service's ``[fusion]`` settings."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -11,8 +11,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from schemas import keys
+from schemas.vision import SceneReply, SceneRequest
+from services.common.client import call
+from services.common.config import ConfigError, client_of, load_settings
+from services.common.service import Service
 from services.sim.world import SimWorld
-from services.vision.fusion import CROP_RADIUS_M, FusionError, ViewCache, fuse_views
+from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views
+from services.vision.wiring import VisionConfig, build
 from services.sim.evaluation import look_at
 from services.sim.meshes import mesh_of_spec
 
@@ -63,7 +69,7 @@ def test_two_views_land_on_the_true_surface(views):
     assert not second.applied
     np.testing.assert_array_equal(fused.T_base_cam[1], frames[1].T_base_cam)
     # Cropped around the selected point, voxelized, with colours and unit normals.
-    assert np.linalg.norm(fused.points_base - center, axis=1).max() <= CROP_RADIUS_M + 1e-9
+    assert np.linalg.norm(fused.points_base - center, axis=1).max() <= DEFAULT_FUSION.crop_radius_m + 1e-9
     assert len(fused.points_base) == len(fused.normals_base) == len(fused.colors_rgb) > 5000
     np.testing.assert_allclose(np.linalg.norm(fused.normals_base, axis=1), 1.0, atol=1e-6)
     # The second view adds object surface the first does not see.
@@ -99,8 +105,6 @@ def test_bad_input_gets_a_fusion_error(views):
         fuse_views(frames, center, masks=masks[:1])
     with pytest.raises(FusionError, match="mask 0 is"):
         fuse_views(frames[:1], center, masks=[np.ones((4, 4), bool)])
-    with pytest.raises(FusionError, match="voxel"):
-        fuse_views(frames, center, voxel_m=0.0)
 
 
 def test_a_cached_view_gives_the_same_fusion(views):
@@ -115,3 +119,32 @@ def test_a_cached_view_gives_the_same_fusion(views):
     # Another centre is another crop: no hit.
     fuse_views(frames, np.asarray(center) + 0.01, cache=cache)
     assert cache.hits == 1
+
+
+def test_a_setting_reaches_the_services_fusion(views, router, session, tmp_path):
+    """``fusion.crop_radius_m`` set on the command line crops what ``vision/scene`` returns."""
+    frames, masks, _, _ = views
+    config = load_settings(VisionConfig, None, ["fusion.crop_radius_m=0.05", f"object_db={tmp_path}"])
+    assert config.fusion == replace(DEFAULT_FUSION, crop_radius_m=0.05)
+    service = Service("vision", config, client_of(router))
+    build(service)
+    rows, cols = np.nonzero(masks[0])
+    request = SceneRequest(views=[f.to_message() for f in frames], pixel_uv=(float(np.median(cols)), float(np.median(rows))),
+                           mask=masks[0])                       # the crop holds no table to find the object on
+    with service:
+        reply = call(session, keys.VISION_SCENE.key(config.robot), request, SceneReply, 60)
+    distance = np.linalg.norm(reply.scene.points_m - np.asarray(reply.point_base), axis=1)
+    assert 0.04 < distance.max() <= 0.05 + 1e-9                 # the default crop reaches 0.15 m
+    assert len(reply.object.points_m) > 0
+    assert np.linalg.norm(reply.object.points_m - np.asarray(reply.point_base), axis=1).max() <= 0.05 + 1e-9
+
+
+def test_bad_fusion_parameters_are_refused_naming_the_field():
+    with pytest.raises(ValueError, match="voxel_m must be a finite number > 0"):
+        FusionParams(voxel_m=0.0)
+    with pytest.raises(ValueError, match="align_distances_m must be distances > 0, widest first"):
+        FusionParams(align_distances_m=(0.004, 0.02))
+    with pytest.raises(ConfigError, match="fusion: voxel_m must be smaller than crop_radius_m"):
+        load_settings(VisionConfig, None, ["fusion.crop_radius_m=0.002"])
+    with pytest.raises(ConfigError, match="fusion.icp_iterations: Input should be a valid integer"):
+        load_settings(VisionConfig, None, ["fusion.icp_iterations=2.5"])
