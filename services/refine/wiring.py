@@ -15,6 +15,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
 from schemas.quality import (MAX_POSES_PER_REQUEST, CollisionBox, QualityReply, QualityRequest, QualitySummary,
                              RefineReply, RefineRequest, StagePose)
+from services.core.arm import PREGRASP_DISTANCE_M, ArmDescription
 from services.core.gripper import GRIPPER
 from services.common.config import ServiceConfig
 from services.common.service import Service
@@ -27,6 +28,8 @@ from services.refine.refinement.finetune import QualityReport
 class RefineConfig(ServiceConfig):
     refinement: RefinementParams = Field(default_factory=RefinementParams)
     """Chapter 6's tunable thresholds and, in ``quality``, chapter 3's (services/refine/*/params.py)."""
+    arm: ArmDescription = Field(default_factory=ArmDescription)
+    """The arm (deploy/arm.toml): its pre-grasp distance is the approach the collision check sweeps."""
 
 
 def quality(request: QualityRequest, params: RefinementParams = DEFAULT_PARAMS) -> QualityReply:
@@ -66,7 +69,8 @@ def _grasp(T_base_gripper: np.ndarray, score: float, category: str | None) -> Gr
                  score=min(1.0, max(0.0, score)), category=category)
 
 
-def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS) -> RefineReply:
+def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS,
+          approach_sweep_m: float = PREGRASP_DISTANCE_M) -> RefineReply:
     """``refine/grasp``: the chapter-6 refinement of the request's grasp (or the default top-down one)."""
     for name, cloud in (("object", request.object), ("scene", request.scene)):
         if cloud is not None and cloud.frame != FRAME_BASE:
@@ -82,7 +86,7 @@ def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS) -> 
     try:
         T_initial = (request.grasp.pose.matrix() if request.grasp is not None
                      else refinement.default_top_down_grasp(obj, silhouette=mask))
-        result = refinement.refine_grasp(T_initial, obj, scene, mask, params=params)
+        result = refinement.refine_grasp(T_initial, obj, scene, mask, params=params, approach_sweep_m=approach_sweep_m)
     except refinement.RefinementInputError as exc:
         raise BadRequest(str(exc), field=exc.field) from None
     category = request.grasp.category if request.grasp is not None else "top-down (default)"
@@ -103,4 +107,5 @@ def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS) -> 
 def build(service: Service) -> None:
     params = service.config.refinement
     service.query(keys.QUALITY, functools.partial(quality, params=params))
-    service.query(keys.REFINE_GRASP, functools.partial(grasp, params=params))
+    service.query(keys.REFINE_GRASP, functools.partial(grasp, params=params,
+                                                       approach_sweep_m=service.config.arm.pregrasp_distance_m))

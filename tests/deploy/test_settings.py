@@ -63,16 +63,16 @@ def test_the_files_values_reach_the_settings():
 
 
 def test_every_service_that_checks_arm_poses_reads_the_one_arm_file():
-    """Motion, detect and the simulated world agree on the arm: all read deploy/arm.toml, and a
-    value there reaches each of them."""
+    """Motion, detect, refine and the simulated world agree on the arm: all read deploy/arm.toml,
+    and a value there reaches each of them."""
     users = [name for name, entry in SYSTEM.services.items() if "arm.toml" in entry.settings]
-    assert set(users) == {"motion", "detect", "sim"}
+    assert set(users) == {"motion", "detect", "refine", "sim"}
     arms = {}
     for name in users:
         rc, out, err = finish(start(name, "--set", "arm.reach_m=0.85"))
         assert rc == 0, f"{name}: {err}"
         arms[name] = json.loads(out)["arm"]
-    assert arms["motion"] == arms["detect"] == arms["sim"] and arms["motion"]["reach_m"] == 0.85
+    assert arms["motion"] == arms["detect"] == arms["refine"] == arms["sim"] and arms["motion"]["reach_m"] == 0.85
     assert arms["motion"]["workspace"] == tomllib.loads((SYSTEM.services["motion"].settings_paths[0]).read_text())["arm"]["workspace"]
 
 

@@ -76,3 +76,36 @@ def test_the_quality_settings_reach_the_query(router, session):
         assert reply.score[0] == pytest.approx(expected)
         scores[weight] = float(reply.score[0])
     assert scores[0.9] != pytest.approx(scores[0.5])
+
+
+def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, session):
+    """With the arm's pre-grasp distance (deploy/arm.toml) the refine service counts what the
+    gripper passes on its straight approach, as the detector does; with 0 only the final pose."""
+    from services.common.config import client_of, load_settings
+    from services.common.service import Service
+    from services.common.watch import ServiceWatch
+    from services.core.gripper import GRIPPER as G
+    from services.refine.wiring import RefineConfig, build
+
+    obj, scene = clouds()
+    T = synthetic.top_down((0.5, 0.0, 0.05 - 0.02 + G.fingertip_z_m))
+    # A neighbour's overhang 5 cm behind the +x finger (beside the housing): inside the boxes swept
+    # back along the approach, not inside them at the pose.
+    behind_G = np.column_stack([np.full(20, G.stroke_m / 2 + G.finger_thickness_m - 0.002),
+                                np.linspace(-0.01, 0.01, 20), np.full(20, -G.palm_z_m - 0.05)])
+    overhang = (behind_G @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    scene = PointCloud(frame=FRAME_BASE, points_m=np.concatenate([scene.points_m, overhang]))
+    initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
+    counts = {}
+    for distance in (0.1, 0.0):
+        config = load_settings(RefineConfig, None, [f"arm.pregrasp_distance_m={distance}"])
+        service = Service("refine", config, client_of(router))
+        build(service)
+        with service:
+            watch = ServiceWatch(session, "demo")
+            assert not watch.wait_for({"refine"}, 10.0)
+            watch.close()
+            reply = call(session, KEY, RefineRequest(grasp=initial, object=obj, scene=scene), RefineReply, 30)
+        counts[distance] = (reply.collision_points, "collision" in reply.warnings)
+    assert counts[0.0] == (0, False)
+    assert counts[0.1][0] > 0 and counts[0.1][1]

@@ -314,8 +314,8 @@ def test_the_approach_sweep_counts_what_the_gripper_passes_on_its_way_in():
     assert collision_points(T, overhang) == 0
     assert collision_points(T, overhang, sweep_m=0.1) == 20
     scene = np.concatenate([case.scene, overhang])
-    at_pose = refine_grasp(T, case.obj, scene)
-    swept = refine_grasp(T, case.obj, scene, approach_sweep_m=0.1)
+    at_pose = refine_grasp(T, case.obj, scene, approach_sweep_m=0.0)
+    swept = refine_grasp(T, case.obj, scene)                 # the default: the arm's pre-grasp distance
     assert at_pose.collision_points == 0 and W.COLLISION not in at_pose.warnings
     assert swept.collision_points == 20 and W.COLLISION in swept.warnings   # no stage's approach is clear
     with pytest.raises(RefinementInputError, match="approach_sweep_m"):

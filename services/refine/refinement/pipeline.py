@@ -22,6 +22,7 @@ from contextlib import contextmanager
 import numpy as np
 from scipy.spatial import cKDTree
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.core.collision import count_points_in_boxes, gripper_boxes
 from services.core.gripper import GRIPPER, Gripper2F85
 
@@ -42,7 +43,7 @@ W = RefinementWarning
 def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray,
                  scene_points_base: np.ndarray | None = None, silhouette: CameraMask | None = None, *,
                  gripper: Gripper2F85 = GRIPPER, params: RefinementParams = DEFAULT_PARAMS,
-                 approach_sweep_m: float = 0.0) -> RefinementResult:
+                 approach_sweep_m: float = PREGRASP_DISTANCE_M) -> RefinementResult:
     """Refine a grasp (dissertation chapter 6).
 
     T_base_grasp: (4, 4) initial T_base_gripper (G: z approach, x closing, y along the finger width),
@@ -52,9 +53,10 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     silhouette: a segmentation mask with its camera model, used instead of the cloud silhouette
         (Algorithm 6.1) for the quality finetuning, as for thin objects in path b1.
     params: the tunable thresholds (the refine service's ``[refinement]`` settings).
-    approach_sweep_m: the straight last stretch of the approach (the execution's pre-grasp distance,
-        0.1 m in diss. 7.2). The collision count and the back-off to a clear stage then include the
-        space the boxes sweep along it, as the detector's check does; 0 checks the boxes at the pose.
+    approach_sweep_m: the straight last stretch of the approach (the arm's pre-grasp distance, 0.1 m
+        in diss. 7.2; the refine service passes its ``arm`` setting's). The collision count and the
+        back-off to a clear stage include the space the boxes sweep along it, as the detector's
+        check does, so that both agree on what a collision is; 0 checks the boxes at the pose only.
 
     Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose with
     no object near it comes back unchanged with the warning ``far_from_object``.
