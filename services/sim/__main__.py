@@ -3,13 +3,15 @@
     python -m services.sim trial --object box_long [--grasp "x y z qx qy qz qw"] [--width W] [--seed S] [--json]
     python -m services.sim trials --objects all --seeds 5 --out DIR
     python -m services.sim objects
-    python -m services.sim capture --objects mug,banana --seed 1 --out DIR
+    python -m services.sim capture --objects mug,banana --seed 1 [--frames N] --out DIR [--overwrite]
     python -m services.sim export-models DIR [--objects mug,banana|all] [--seed S]
 
 A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
 with the base frame) so that a ``--grasp`` given in the base frame is easy to aim. ``export-models``
 writes the meshes of the objects of scene ``--seed`` (their sizes are drawn from the seed, as in
-``SimWorld.reset``) for ``python -m services.vision.known add NAME --mesh FILE``.
+``SimWorld.reset``) for ``python -m services.vision.known add NAME --mesh FILE``. ``capture``
+writes a recording that ``--replay`` reads, with ground-truth labels for ``python -m services.vision
+evaluate``.
 """
 from __future__ import annotations
 
@@ -24,7 +26,7 @@ import numpy as np
 from services.sim.objects import LIBRARY, MeshObject, load_object_config
 from services.sim.serve import add_serve_parser
 from services.sim.trial import TrialResult, pose_from_xyz_xyzw, run_batch, summarize, trial_on_object
-from services.sim.world import CommandError, SimWorld, scene_specs
+from services.sim.world import MAX_BURST_FRAMES, CommandError, SimWorld, scene_specs
 
 
 def _user_objects(args: argparse.Namespace) -> dict[str, MeshObject]:
@@ -90,19 +92,27 @@ def cmd_objects(args: argparse.Namespace) -> int:
 
 
 def cmd_capture(args: argparse.Namespace) -> int:
-    import cv2
+    """A burst of the scene as a recording (``services/vision/replay.py``'s layout, what ``--replay``
+    reads) with the ground-truth instance ids of each frame as ``labels/NNNNNN.png`` (16-bit, 0 =
+    table, background and robot, k = the k-th object of ``--objects``), for ``python -m services.vision
+    evaluate``."""
+    from services.vision.replay import CAMERA_FILE, write_recording
+    from services.vision.segmentation.scoring import clear_labels, labels_path, write_labels
 
+    if not 1 <= args.frames <= MAX_BURST_FRAMES:
+        raise CommandError(f"--frames must be in [1, {MAX_BURST_FRAMES}], got {args.frames}")
+    names = [n.strip() for n in args.objects.split(",") if n.strip()]
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if (out / CAMERA_FILE).exists() and not args.overwrite:
+        raise CommandError(f"{out}: a recording exists already (--overwrite replaces it)")
     with SimWorld(user_objects=_user_objects(args)) as world:
-        world.reset(args.seed, args.objects.split(","))
+        world.reset(args.seed, names)
         frames, instance_ids = world.capture_with_ids(args.frames)
-        for i, (f, ids) in enumerate(zip(frames, instance_ids)):
-            cv2.imwrite(str(out / f"rgb_{i}.png"), cv2.cvtColor(f.color_rgb, cv2.COLOR_RGB2BGR))
-            cv2.imwrite(str(out / f"depth_mm_{i}.png"), np.round(f.depth_m * 1000).astype(np.uint16))
-            np.savez_compressed(out / f"frame_{i}.npz", color_rgb=f.color_rgb, depth_m=f.depth_m,
-                                instance_ids=ids, K=f.intrinsics.matrix(), T_base_cam=f.T_base_cam)
-    print(f"-> {out}")
+    write_recording(out, frames, overwrite=args.overwrite)
+    clear_labels(out)                                   # those of a recording replaced
+    for i, ids in enumerate(instance_ids):
+        write_labels(labels_path(out, i), ids)
+    print(f"-> {out}: {len(frames)} frame(s), labels " + ", ".join(f"{k} = {n}" for k, n in enumerate(names, 1)))
     return 0
 
 
@@ -147,11 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("objects", help="list the object library")
     p.set_defaults(func=cmd_objects)
 
-    p = sub.add_parser("capture", help="render a burst of RGB-D frames of a scene to PNG and NPZ")
-    p.add_argument("--objects", required=True, help="comma-separated names")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=int, default=1)
-    p.add_argument("--out", required=True)
+    p = sub.add_parser("capture", help="render a burst of a scene as a recording (what --replay reads) with "
+                                       "ground-truth labels/NNNNNN.png")
+    p.add_argument("--objects", required=True, help="comma-separated names (label k = the k-th)")
+    p.add_argument("--seed", type=int, default=0, help="scene seed (object sizes, placement, sensor noise)")
+    p.add_argument("--frames", type=int, default=1, help=f"frames in the burst (1..{MAX_BURST_FRAMES})")
+    p.add_argument("--out", required=True, help="the recording folder")
+    p.add_argument("--overwrite", action="store_true", help="replace a recording already in --out")
     p.set_defaults(func=cmd_capture)
 
     p = sub.add_parser("export-models", help="write the objects' meshes for python -m services.vision.known add")

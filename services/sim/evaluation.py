@@ -4,10 +4,10 @@
 * :func:`touching_scene` builds clutter where objects touch: the world's random placement keeps
   1 cm between objects, so each object is slid towards the cluster until it touches the others.
 * Where a user clicks, from the ground-truth instance ids (``SimWorld.capture_with_ids``):
-  :func:`click_points` (per visible object, the pixel deepest inside its mask),
-  :func:`click_centroid` and :func:`click_nearest`.
-* :func:`clicked_ious` runs the user-point selection (sec. 4.2) at those pixels and scores the
-  selected masks by IoU.
+  :func:`click_centroid` and :func:`click_nearest`; :func:`click_points` (per visible object, the
+  pixel deepest inside its mask), :func:`iou` and :func:`clicked_ious` (the user-point selection of
+  sec. 4.2 at those pixels, scored by IoU) are ``services.vision.segmentation.scoring``'s, for
+  any labelled recording.
 * :func:`pose_error`: a pose against the ground truth, up to the object's symmetries.
 
 Only evaluation uses the simulator's ground truth; nothing that plans or segments may, and no
@@ -15,10 +15,8 @@ service imports this module.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import mujoco
 import numpy as np
 import open3d as o3d
@@ -27,12 +25,11 @@ from scipy.spatial.transform import Rotation
 from services.core.frames import RGBD
 from services.sim.meshes import mesh_of_spec
 from services.sim.objects import ObjectSpec
-from services.vision.segmentation.base import Instance
-from services.vision.selection import USER_POINT_RADIUS_PX, select_at_pixel
+# The generic scoring (interior clicks, IoU, clicked IoUs) lives with the segmentation, for any
+# recording's labels; imported here so that the simulator's evaluation offers it beside its own.
+from services.vision.segmentation.scoring import (MIN_CLICKABLE_PX, ClickResult, click_points,  # noqa: F401
+                                                  clicked_ious, iou)
 
-#: An object is clickable when at least this many of its pixels are visible (0.5 % of a 640x480
-#: image): a user does not point at a sliver peeking out from behind another object.
-MIN_CLICKABLE_PX = 1500
 #: Sliding objects together: step (m) and the gap (m) at which two objects count as touching.
 SLIDE_STEP_M = 0.002
 TOUCH_GAP_M = 0.001
@@ -106,21 +103,6 @@ def contact_gaps_m(world) -> list[float]:
                 for j in range(n) if j != k for g1 in geoms[k] for g2 in geoms[j]) for k in range(n)]
 
 
-def click_points(instance_ids: np.ndarray, min_px: int = MIN_CLICKABLE_PX) -> dict[int, tuple[int, int]]:
-    """Object id -> (u, v): the pixel deepest inside each visible object's mask (ids > 0)."""
-    out = {}
-    for k in np.unique(instance_ids):
-        if k <= 0:
-            continue
-        mask = (instance_ids == k).astype(np.uint8)
-        if np.count_nonzero(mask) < min_px:
-            continue
-        depth_in = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
-        v, u = np.unravel_index(int(np.argmax(depth_in)), depth_in.shape)
-        out[int(k)] = (int(u), int(v))
-    return out
-
-
 def click_centroid(frame: RGBD, instance_ids: np.ndarray, instance: int) -> tuple[int, int]:
     """(u, v): the pixel of ``instance`` (with a depth reading) nearest to the centroid of its pixels,
     as a user clicks an object."""
@@ -134,33 +116,6 @@ def click_nearest(frame: RGBD, instance_ids: np.ndarray, instance: int) -> tuple
     depth = np.where((instance_ids == instance) & (frame.depth_m > 0), frame.depth_m, np.inf)
     row, col = np.unravel_index(np.argmin(depth), depth.shape)
     return int(col), int(row)
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 0.0
-
-
-@dataclass(frozen=True)
-class ClickResult:
-    object_id: int
-    pixel_uv: tuple[int, int]
-    iou: float
-    class_name: str          # of the selected instance ("" when none was selected)
-    confidence: float
-
-
-def clicked_ious(instances: Sequence[Instance], instance_ids: np.ndarray, radius_px: float | None = None,
-                 min_px: int = MIN_CLICKABLE_PX) -> list[ClickResult]:
-    """Click every visible object; IoU of the instance the user-point filter selects (0 if none)."""
-    radius = USER_POINT_RADIUS_PX if radius_px is None else radius_px
-    out = []
-    for k, (u, v) in click_points(instance_ids, min_px).items():
-        chosen = select_at_pixel(instances, (u, v), radius)
-        score = iou(chosen.mask, instance_ids == k) if chosen is not None else 0.0
-        out.append(ClickResult(k, (u, v), score, chosen.class_name if chosen else "",
-                               chosen.confidence if chosen else 0.0))
-    return out
 
 
 SYMMETRY_TOLERANCE_M = 0.002

@@ -2,20 +2,31 @@
 
     python -m services.vision [service flags]        the service (vision/segment, vision/scene, ...)
     python -m services.vision segment --replay FOLDER --at U,V [--frame N] [--out mask.png] [--json]
+    python -m services.vision evaluate --replay FOLDER [--labels LABELS.png] [--frame N] [--backend NAME] [--json]
 
 ``segment`` runs the segmentation, the graspable-object list and the user-point filter on a burst
 of recorded frames (frame N and the next ones, 5 by default) and votes over them (sec. 4.2). It
 prints the voted name, the votes, the mask's frame, area and bounding box, and writes the mask
 (8-bit PNG, 255 on the object) with ``--out``. The recording format is in ``replay.py``.
 
-Exit codes of ``segment``: 0 (a result, "unknown" included: then no mask is written), 2 (bad
-arguments or recording).
+``evaluate`` scores a backend on one labelled frame of a recording (``--frame N``, the first by
+default): it segments the frame once, clicks the interior point of every labelled instance (the
+pixel farthest from its boundary), selects there as the service does (graspable list, user-point
+radius, sec. 4.2) and prints per instance the click, the IoU of the selected mask with the label (0
+when nothing was selected) and the class name, then the mean IoU and the segmentation time of the
+frame. Labels (``segmentation/scoring.py``): a PNG of instance ids (8 or 16 bit, 0 = background) or
+of colours (black = background), the frame's size; by default ``labels/NNNNNN.png`` of the folder,
+as ``python -m services.sim capture`` writes it.
+
+Exit codes: 0 (a result; for ``segment`` "unknown" included: then no mask is written), 2 (bad
+arguments, recording or labels).
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -23,13 +34,16 @@ import cv2
 import numpy as np
 
 from services.vision.replay import RecordingError, Replay
-from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
-from services.vision.selection import DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, VOTING_FRAMES, select_and_vote
+from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, Segmenter, make_segmenter
+from services.vision.segmentation.scoring import (LABELS_DIR, MIN_CLICKABLE_PX, LabelsError, clicked_ious,
+                                                  labels_path, read_labels)
+from services.vision.selection import (DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, VOTING_FRAMES, filter_graspable,
+                                       select_and_vote)
 from services.common.config import int_pixel_arg
 
 PROG = "python -m services.vision"
 #: Offline commands; anything else on the command line is the service's flags.
-SUBCOMMANDS = ("segment",)
+SUBCOMMANDS = ("segment", "evaluate")
 
 
 class _UsageError(ValueError):
@@ -57,36 +71,25 @@ def _radius(text: str) -> float:
     return value
 
 
-def add_segment_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("segment", help="segment the object at a pixel of a recording, voted over a burst (sec. 4.2)",
-                       description="Segment the object at pixel U,V of a recorded burst and vote over the burst "
-                                   "(sec. 4.2: 100 base votes times confidence per frame; a frame with no object "
-                                   "near the pixel votes 'unknown').")
+def _add_recording_arguments(p: argparse.ArgumentParser, frame_help: str) -> None:
+    """The arguments every offline command shares: the recording, its frame, the backend and the filters."""
     p.add_argument("--replay", type=Path, required=True, metavar="FOLDER", help="a recording folder (see replay.py)")
-    p.add_argument("--at", required=True, type=int_pixel_arg, metavar="U,V", help="the selected pixel: column,row")
-    p.add_argument("--frame", type=int, default=None, metavar="N",
-                   help="first frame of the burst: the NNNNNN of its file names (default: the first)")
-    p.add_argument("--burst", type=_positive_int, default=VOTING_FRAMES, metavar="K",
-                   help=f"frames voted over (default {VOTING_FRAMES}, sec. 4.2); fewer if the recording ends first")
-    p.add_argument("--out", type=Path, default=None, metavar="MASK.png", help="write the voted mask here")
+    p.add_argument("--frame", type=int, default=None, metavar="N", help=frame_help)
     p.add_argument("--radius-px", type=_radius, default=USER_POINT_RADIUS_PX, metavar="R",
                    help=f"user-point radius in pixels (default {USER_POINT_RADIUS_PX:g}, sec. 4.2)")
     p.add_argument("--graspable", default=",".join(DEFAULT_GRASPABLE), metavar="A,B,...",
                    help="graspable class names (default: every class of the model-free backend)")
     p.add_argument("--backend", default=DEFAULT_BACKEND, choices=sorted(BACKENDS), help="segmentation backend")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
-    p.set_defaults(func=cmd_segment)
 
 
-def cmd_segment(args: argparse.Namespace) -> int:
-    replay = Replay(args.replay)
-    frames = replay.burst(args.frame, args.burst)
-    first = replay.numbers[0] if args.frame is None else args.frame
-    numbers = replay.numbers[replay.numbers.index(first):][:len(frames)]
-    k = replay.intrinsics
-    u, v = args.at
-    if not (0 <= u < k.width_px and 0 <= v < k.height_px):
-        raise _UsageError(f"--at {u},{v} lies outside the {k.width_px}x{k.height_px} image")
+def _first_frame(replay: Replay, args: argparse.Namespace) -> int:
+    """The frame number ``--frame`` names (the recording's first by default; reading it checks it exists)."""
+    return replay.numbers[0] if args.frame is None else args.frame
+
+
+def _segmenter(args: argparse.Namespace) -> tuple[Segmenter, list[str]]:
+    """The ``--backend`` segmenter and the ``--graspable`` list, checked against its classes."""
     graspable = [name.strip() for name in args.graspable.split(",") if name.strip()]
     if not graspable:
         raise _UsageError("--graspable names no class")
@@ -95,6 +98,32 @@ def cmd_segment(args: argparse.Namespace) -> int:
     if unknown:
         raise _UsageError(f"--graspable: {', '.join(unknown)} not among the {args.backend} backend's classes "
                           f"({', '.join(segmenter.classes)})")
+    return segmenter, graspable
+
+
+def add_segment_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("segment", help="segment the object at a pixel of a recording, voted over a burst (sec. 4.2)",
+                       description="Segment the object at pixel U,V of a recorded burst and vote over the burst "
+                                   "(sec. 4.2: 100 base votes times confidence per frame; a frame with no object "
+                                   "near the pixel votes 'unknown').")
+    _add_recording_arguments(p, "first frame of the burst: the NNNNNN of its file names (default: the first)")
+    p.add_argument("--at", required=True, type=int_pixel_arg, metavar="U,V", help="the selected pixel: column,row")
+    p.add_argument("--burst", type=_positive_int, default=VOTING_FRAMES, metavar="K",
+                   help=f"frames voted over (default {VOTING_FRAMES}, sec. 4.2); fewer if the recording ends first")
+    p.add_argument("--out", type=Path, default=None, metavar="MASK.png", help="write the voted mask here")
+    p.set_defaults(func=cmd_segment)
+
+
+def cmd_segment(args: argparse.Namespace) -> int:
+    replay = Replay(args.replay)
+    first = _first_frame(replay, args)
+    frames = replay.burst(first, args.burst)
+    numbers = replay.numbers[replay.numbers.index(first):][:len(frames)]
+    k = replay.intrinsics
+    u, v = args.at
+    if not (0 <= u < k.width_px and 0 <= v < k.height_px):
+        raise _UsageError(f"--at {u},{v} lies outside the {k.width_px}x{k.height_px} image")
+    segmenter, graspable = _segmenter(args)
     if len(frames) < args.burst:
         print(f"note: the recording has {len(frames)} frame(s) from {first:06d} on; voting over those",
               file=sys.stderr)
@@ -131,12 +160,77 @@ def cmd_segment(args: argparse.Namespace) -> int:
     return 0
 
 
+
+def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="score a backend on a labelled frame: click every instance, report IoUs",
+                       description="Segment one labelled frame of a recording, click the interior point of every "
+                                   "labelled instance (the pixel farthest from its boundary), select there as the "
+                                   "service does (sec. 4.2) and report per instance the IoU of the selected mask, "
+                                   "the mean IoU and the segmentation time of the frame.")
+    _add_recording_arguments(p, "the labelled frame: the NNNNNN of its file names (default: the first)")
+    p.add_argument("--labels", type=Path, default=None, metavar="LABELS.png",
+                   help=f"instance labels of the frame: a PNG of ids (8/16-bit, 0 = background) or colours "
+                        f"(black = background); default FOLDER/{LABELS_DIR}/NNNNNN.png")
+    p.add_argument("--min-px", type=_positive_int, default=MIN_CLICKABLE_PX, metavar="N",
+                   help=f"click only instances of at least N pixels (default {MIN_CLICKABLE_PX}: a user does "
+                        f"not point at a sliver); smaller ones are listed as skipped")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    replay = Replay(args.replay)
+    number = _first_frame(replay, args)
+    labels_file = args.labels if args.labels is not None else labels_path(replay.folder, number)
+    segmenter, graspable = _segmenter(args)
+    frame = replay.frame(number)
+    labels = read_labels(labels_file, frame.depth_m.shape)
+    areas = labels.areas_px()
+    if not areas:
+        raise LabelsError(f"{labels_file}: no labelled instance (every pixel is background)")
+    clicked = {k for k, area in areas.items() if area >= args.min_px}
+    if not clicked:
+        raise LabelsError(f"{labels_file}: no labelled instance of at least --min-px {args.min_px} pixels "
+                          f"(the largest has {max(areas.values())})")
+
+    start = time.perf_counter()
+    instances = segmenter.segment(frame)
+    segment_s = time.perf_counter() - start
+    results = clicked_ious(filter_graspable(instances, graspable), labels.ids, args.radius_px, args.min_px)
+    mean_iou = float(np.mean([r.iou for r in results]))
+    rows = [{"id": r.object_id, "click_uv": list(r.pixel_uv), "iou": round(r.iou, 4),
+             "class_name": r.class_name or None, "confidence": round(r.confidence, 4), "area_px": areas[r.object_id],
+             **({"color_rgb": list(labels.colors_rgb[r.object_id])} if labels.colors_rgb else {})}
+            for r in results]
+    skipped = [{"id": k, "area_px": a} for k, a in sorted(areas.items()) if k not in clicked]
+    k = replay.intrinsics
+    if args.json:
+        print(json.dumps({
+            "replay": str(replay.folder), "labels": str(labels_file), "frame": number, "backend": args.backend,
+            "image_px": [k.width_px, k.height_px], "instances": rows, "mean_iou": round(mean_iou, 4),
+            "segment_s": round(segment_s, 4), "segmented_instances": len(instances), "skipped": skipped},
+            indent=2))
+        return 0
+    print(f"{args.backend} on frame {number:06d} of {replay.folder} ({k.width_px}x{k.height_px}), "
+          f"labels {labels_file}")
+    print(f"  {'id':>5}  {'click (u, v)':>12}  {'area px':>8}  {'IoU':>5}  class")
+    for row in rows:
+        u, v = row["click_uv"]
+        print(f"  {row['id']:>5}  {f'({u}, {v})':>12}  {row['area_px']:>8}  {row['iou']:5.2f}  "
+              f"{row['class_name'] or '(nothing selected)'}")
+    print(f"mean IoU {mean_iou:.3f} over {len(rows)} instance(s); segmentation {segment_s:.2f} s per frame "
+          f"({len(instances)} instance(s) found)")
+    if skipped:
+        print(f"  skipped (under {args.min_px} px): " + ", ".join(f"{r['id']} ({r['area_px']} px)" for r in skipped))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description="Offline commands of the vision service (ch. 4) on a "
                                      "recording.", epilog=f"Without a COMMAND, {PROG} runs the service; "
                                      f"'{PROG} --connect ENDPOINT' and its other flags as for every service.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_segment_parser(sub)
+    add_evaluate_parser(sub)
     return parser
 
 
@@ -157,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (RecordingError, _UsageError) as exc:
+    except (RecordingError, LabelsError, _UsageError) as exc:
         print(f"{PROG} {args.command}: error: {exc}", file=sys.stderr)
         return 2
 
