@@ -27,8 +27,7 @@ from services.sim.meshes import mesh_of_spec
 from services.sim.objects import ObjectSpec
 # The generic scoring (interior clicks, IoU, clicked IoUs) lives with the segmentation, for any
 # recording's labels; imported here so that the simulator's evaluation offers it beside its own.
-from services.vision.segmentation.scoring import (MIN_CLICKABLE_PX, ClickResult, click_points,  # noqa: F401
-                                                  clicked_ious, iou)
+from services.vision.segmentation.scoring import click_points, clicked_ious, iou  # noqa: F401
 
 #: Sliding objects together: step (m) and the gap (m) at which two objects count as touching.
 SLIDE_STEP_M = 0.002

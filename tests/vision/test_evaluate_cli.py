@@ -64,6 +64,18 @@ def test_capture_refuses_to_overwrite_a_recording(capture, capsys):
     assert "--frames must be in [1, 30]" in capsys.readouterr().err
 
 
+def test_capture_overwrite_replaces_frames_and_labels(capture, tmp_path):
+    old = tmp_path / "old"
+    for p in capture.rglob("*"):
+        if p.is_file():
+            (old / p.relative_to(capture)).parent.mkdir(parents=True, exist_ok=True)
+            (old / p.relative_to(capture)).write_bytes(p.read_bytes())
+    assert sim_main(["capture", "--objects", "can", "--seed", "4", "--out", str(old), "--overwrite"]) == 0
+    assert sorted(p.name for p in (old / "labels").iterdir()) == ["000000.png"]   # frame 1's are gone
+    assert Replay(old).numbers == [0]
+    assert set(np.unique(read_labels(old / "labels" / "000000.png").ids)) == {0, 1}
+
+
 def test_evaluate_reports_every_instance_with_its_iou(capture):
     labels = capture / "labels" / "000000.png"
     proc = _run("services.vision", "evaluate", "--replay", str(capture), "--labels", str(labels), "--json")
