@@ -1,6 +1,8 @@
 """The ``refine/grasp`` query over a real router: a refined grasp with its stages, or a typed error."""
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import numpy as np
 import pytest
 
@@ -8,12 +10,32 @@ from schemas import keys
 from schemas.errors import ErrorCode, RemoteError
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
-from schemas.quality import RefineReply, RefineRequest
+from schemas.quality import QualityReply, QualityRequest, RefineReply, RefineRequest
 from schemas.sensing import PointCloud
 from services.common.client import call
+from services.common.config import client_of, load_settings
+from services.common.service import Service
+from services.common.watch import ServiceWatch
+from services.core.gripper import GRIPPER as G
+from services.refine.wiring import RefineConfig, build
 from services.refine.refinement import synthetic
 
 KEY = keys.REFINE_GRASP.key("demo")
+
+
+@contextmanager
+def refine_with(router: str, session, *overrides: str):
+    """A refine service built from ``--set`` overrides, started and seen by ``session`` (its token,
+    declared last, has come through the router, so its queryables have too)."""
+    service = Service("refine", load_settings(RefineConfig, None, list(overrides)), client_of(router))
+    build(service)
+    with service:
+        watch = ServiceWatch(session, "demo")
+        try:
+            assert not watch.wait_for({"refine"}, 10.0), "refine never came alive"
+        finally:
+            watch.close()
+        yield service
 
 
 def clouds():
@@ -55,21 +77,13 @@ def test_bad_clouds_get_bad_request(refine, session):
 
 def test_the_quality_settings_reach_the_query(router, session):
     """A service started with ``--set refinement.quality.min_score_weight=0.5`` scores with it."""
-    from schemas.quality import QualityReply, QualityRequest
-    from services.common.config import client_of, load_settings
-    from services.common.service import Service
-    from services.refine.wiring import RefineConfig, build
-
     silhouette = np.zeros((240, 320), np.uint8)
     silhouette[100:140, 140:180] = 1
     request = QualityRequest(silhouette=silhouette, poses_px=np.array([[165.0, 120.0, 0.3]]), open_width_px=120,
                              finger_width_px=20, n_lines=10)
     scores = {}
     for weight in (0.9, 0.5):
-        config = load_settings(RefineConfig, None, [f"refinement.quality.min_score_weight={weight}"])
-        service = Service("refine", config, client_of(router))
-        build(service)
-        with service:
+        with refine_with(router, session, f"refinement.quality.min_score_weight={weight}"):
             reply = call(session, keys.QUALITY.key("demo"), request, QualityReply, 30)
         features = reply.feature_scores[0]
         expected = weight * features.min() + (1 - weight) * (features.sum() - features.min()) / 3
@@ -81,12 +95,6 @@ def test_the_quality_settings_reach_the_query(router, session):
 def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, session):
     """With the arm's pre-grasp distance (deploy/arm.toml) the refine service counts what the
     gripper passes on its straight approach, as the detector does; with 0 only the final pose."""
-    from services.common.config import client_of, load_settings
-    from services.common.service import Service
-    from services.common.watch import ServiceWatch
-    from services.core.gripper import GRIPPER as G
-    from services.refine.wiring import RefineConfig, build
-
     obj, scene = clouds()
     T = synthetic.top_down((0.5, 0.0, 0.05 - 0.02 + G.fingertip_z_m))
     # A neighbour's overhang 5 cm behind the +x finger (beside the housing): inside the boxes swept
@@ -98,13 +106,7 @@ def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, se
     initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
     counts = {}
     for distance in (0.1, 0.0):
-        config = load_settings(RefineConfig, None, [f"arm.pregrasp_distance_m={distance}"])
-        service = Service("refine", config, client_of(router))
-        build(service)
-        with service:
-            watch = ServiceWatch(session, "demo")
-            assert not watch.wait_for({"refine"}, 10.0)
-            watch.close()
+        with refine_with(router, session, f"arm.pregrasp_distance_m={distance}"):
             reply = call(session, KEY, RefineRequest(grasp=initial, object=obj, scene=scene), RefineReply, 30)
         counts[distance] = (reply.collision_points, "collision" in reply.warnings)
     assert counts[0.0] == (0, False)
