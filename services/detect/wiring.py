@@ -15,7 +15,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import MAX_OPENING_M, Grasp
 from schemas.vision import DetectReply, DetectRequest
 from services.common.config import ServiceConfig
-from services.common.frames import FrameRing, FrameRingSettings, FrameSource, fetch_over
+from services.common.frames import Fetch, FrameRing, FrameRingSettings, FrameSource, fetch_over
 from services.common.service import Service
 from services.core.arm import ArmDescription
 from services.detect.antipodal import AntipodalConfig, AntipodalDetector
@@ -48,7 +48,7 @@ class Detect:
         self.frames = frames
 
     @classmethod
-    def from_config(cls, config: DetectConfig, fetch=None) -> "Detect":
+    def from_config(cls, config: DetectConfig, fetch: Fetch | None = None) -> "Detect":
         """``fetch`` gets the frames this service lacks (by id); without one, only frames given in full work."""
         return cls(AntipodalDetector.from_config(config.detector), config.filter, config.arm,
                    FrameSource(FrameRing(config.frame_ring), fetch))
