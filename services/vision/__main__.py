@@ -10,11 +10,11 @@ prints the voted name, the votes, the mask's frame, area and bounding box, and w
 (8-bit PNG, 255 on the object) with ``--out``. The recording format is in ``replay.py``.
 
 ``evaluate`` scores a backend on one labelled frame of a recording (``--frame N``, the first by
-default): it segments the frame once, clicks the interior point of every labelled instance (the
-pixel farthest from its boundary), selects there as the service does (graspable list, user-point
-radius, sec. 4.2) and prints per instance the click, the IoU of the selected mask with the label (0
-when nothing was selected) and the class name, then the mean IoU and the segmentation time of the
-frame. Labels (``segmentation/scoring.py``): a PNG of instance ids (8 or 16 bit, 0 = background) or
+default): it clicks the interior point of every labelled instance (the pixel farthest from its
+boundary), segments there (``Segmenter.segment_at``) and selects as the service does (graspable
+list, user-point radius, sec. 4.2), and prints per instance the click, the IoU of the selected mask
+with the label (0 when nothing was selected) and the class name, then the mean IoU and the
+segmentation time of the frame (all its clicks) and per click. Labels (``segmentation/scoring.py``): a PNG of instance ids (8 or 16 bit, 0 = background) or
 of colours (black = background), the frame's size; by default ``labels/NNNNNN.png`` of the folder,
 as ``python -m services.sim capture`` writes it.
 
@@ -127,7 +127,7 @@ def cmd_segment(args: argparse.Namespace) -> int:
     if len(frames) < args.burst:
         print(f"note: the recording has {len(frames)} frame(s) from {first:06d} on; voting over those",
               file=sys.stderr)
-    result = select_and_vote([segmenter.segment(f) for f in frames], (u, v), graspable, args.radius_px)
+    result = select_and_vote([segmenter.segment_at(f, (u, v)) for f in frames], (u, v), graspable, args.radius_px)
 
     mask_frame = numbers[result.frame_index] if result.frame_index is not None else None
     area = int(np.count_nonzero(result.mask)) if result.mask is not None else 0
@@ -192,10 +192,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise LabelsError(f"{labels_file}: no labelled instance of at least --min-px {args.min_px} pixels "
                           f"(the largest has {max(areas.values())})")
 
+    seen: list[int] = []
+
+    def instances_at(pixel_uv: tuple[int, int]):
+        found = filter_graspable(segmenter.segment_at(frame, pixel_uv), graspable)
+        seen.append(len(found))
+        return found
+
     start = time.perf_counter()
-    instances = segmenter.segment(frame)
+    results = clicked_ious(instances_at, labels.ids, args.radius_px, args.min_px)
     segment_s = time.perf_counter() - start
-    results = clicked_ious(filter_graspable(instances, graspable), labels.ids, args.radius_px, args.min_px)
+    per_click_s = segment_s / len(results)
     mean_iou = float(np.mean([r.iou for r in results]))
     rows = [{"id": r.object_id, "click_uv": list(r.pixel_uv), "iou": round(r.iou, 4),
              "class_name": r.class_name or None, "confidence": round(r.confidence, 4), "area_px": areas[r.object_id],
@@ -207,7 +214,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         print(json.dumps({
             "replay": str(replay.folder), "labels": str(labels_file), "frame": number, "backend": args.backend,
             "image_px": [k.width_px, k.height_px], "instances": rows, "mean_iou": round(mean_iou, 4),
-            "segment_s": round(segment_s, 4), "segmented_instances": len(instances), "skipped": skipped},
+            "segment_s": round(segment_s, 4), "segment_s_per_click": round(per_click_s, 4),
+            "segmented_instances": max(seen), "skipped": skipped},
             indent=2))
         return 0
     print(f"{args.backend} on frame {number:06d} of {replay.folder} ({k.width_px}x{k.height_px}), "
@@ -217,8 +225,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         u, v = row["click_uv"]
         print(f"  {row['id']:>5}  {f'({u}, {v})':>12}  {row['area_px']:>8}  {row['iou']:5.2f}  "
               f"{row['class_name'] or '(nothing selected)'}")
-    print(f"mean IoU {mean_iou:.3f} over {len(rows)} instance(s); segmentation {segment_s:.2f} s per frame "
-          f"({len(instances)} instance(s) found)")
+    print(f"mean IoU {mean_iou:.3f} over {len(rows)} instance(s); segmentation {segment_s:.2f} s for the frame's "
+          f"{len(rows)} click(s), {per_click_s:.2f} s per click (up to {max(seen)} instance(s) found)")
     if skipped:
         print(f"  skipped (under {args.min_px} px): " + ", ".join(f"{r['id']} ({r['area_px']} px)" for r in skipped))
     return 0

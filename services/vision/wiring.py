@@ -143,7 +143,7 @@ class Vision:
         check_pixel(frames[0], request.pixel_uv)
         u, v = request.pixel_uv
         graspable = request.graspable if request.graspable is not None else self.config.graspable
-        result = select_and_vote([self.segmenter.segment(f) for f in frames], (u, v), graspable,
+        result = select_and_vote([self.segmenter.segment_at(f, (u, v)) for f in frames], (u, v), graspable,
                                  self.config.user_point_radius_px)
         frame_id = messages[result.frame_index].frame_id if result.frame_index is not None else None
         return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,

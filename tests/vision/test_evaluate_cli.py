@@ -116,7 +116,7 @@ def test_evaluate_text_and_colour_labels_on_another_frame(capture, tmp_path, cap
 
     assert main(["evaluate", "--replay", str(capture), "--frame", "1", "--min-px", "11000"]) == 0
     text = capsys.readouterr().out
-    assert text.startswith("model_free on frame 000001 of ") and " s per frame" in text
+    assert text.startswith("model_free on frame 000001 of ") and " s per click" in text
     assert "mean IoU " in text and "over 1 instance(s)" in text     # only the box_cube is that large
     assert "skipped (under 11000 px): 2 (" in text and "), 3 (" in text
 

@@ -75,6 +75,15 @@ class Segmenter(abc.ABC):
     def segment(self, frame: RGBD) -> list[Instance]:
         """Every object instance in ``frame``, masks in its image. Masks of one call do not overlap."""
 
+    def segment_at(self, frame: RGBD, pixel_uv: tuple[float, float]) -> list[Instance]:
+        """The instances to choose from when the user selected ``pixel_uv`` (u = column, v = row).
+
+        The user-point filter (``selection.py``) still picks among them, so a backend may return
+        every instance (the default: ``segment``) or only those near the pixel. A click-prompted
+        backend segments just the clicked object; the model-free one fits the support under it.
+        """
+        return self.segment(frame)
+
 
 #: Backends by name, as ``module:Class``; imported only when asked for, so a machine without a
 #: learned backend's packages (torch weights, CUDA) still runs the model-free default.

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import cv2
 import numpy as np
@@ -149,13 +149,19 @@ class ClickResult:
     confidence: float
 
 
-def clicked_ious(instances: Sequence[Instance], instance_ids: np.ndarray, radius_px: float | None = None,
+def clicked_ious(instances: Sequence[Instance] | Callable[[tuple[int, int]], Sequence[Instance]],
+                 instance_ids: np.ndarray, radius_px: float | None = None,
                  min_px: int = MIN_CLICKABLE_PX) -> list[ClickResult]:
-    """Click every labelled instance; IoU of the instance the user-point filter selects (0 if none)."""
+    """Click every labelled instance; IoU of the instance the user-point filter selects (0 if none).
+
+    ``instances`` is one frame's instances, or a function of the clicked pixel (u, v) giving the
+    instances to choose from there (``Segmenter.segment_at``: a click-prompted backend segments
+    only what was clicked)."""
     radius = USER_POINT_RADIUS_PX if radius_px is None else radius_px
+    instances_at = instances if callable(instances) else (lambda _uv: instances)
     out = []
     for k, (u, v) in click_points(instance_ids, min_px).items():
-        chosen = select_at_pixel(instances, (u, v), radius)
+        chosen = select_at_pixel(instances_at((u, v)), (u, v), radius)
         score = iou(chosen.mask, instance_ids == k) if chosen is not None else 0.0
         out.append(ClickResult(k, (u, v), score, chosen.class_name if chosen else "",
                                chosen.confidence if chosen else 0.0))
