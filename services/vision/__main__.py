@@ -3,6 +3,7 @@
     python -m services.vision [service flags]        the service (vision/segment, vision/scene, ...)
     python -m services.vision segment --replay FOLDER --at U,V [--frame N] [--out mask.png] [--json]
     python -m services.vision evaluate --replay FOLDER [--labels LABELS.png] [--frame N] [--backend NAME] [--json]
+    python -m services.vision overlay --replay FOLDER --at U,V [--at U,V ...] --out IMAGE.png [--backend NAME ...]
 
 ``segment`` runs the segmentation, the graspable-object list and the user-point filter on a burst
 of recorded frames (frame N and the next ones, 5 by default) and votes over them (sec. 4.2). It
@@ -17,6 +18,12 @@ with the label (0 when nothing was selected) and the class name, then the mean I
 segmentation time of the frame (all its clicks) and per click. Labels (``segmentation/scoring.py``): a PNG of instance ids (8 or 16 bit, 0 = background) or
 of colours (black = background), the frame's size; by default ``labels/NNNNNN.png`` of the folder,
 as ``python -m services.sim capture`` writes it.
+
+``overlay`` shows a person what their clicks select on one frame (``--frame N``, the first by
+default): per backend (``--backend``, repeatable: the panels stand side by side) it segments at every
+click as the service does and draws the selected masks, the clicks and the class names and
+confidences over the colour image (``overlay.py``), and prints per click the class, the confidence
+and the mask's share of the image. Nothing selected is drawn and said as "nothing".
 
 Exit codes: 0 (a result; for ``segment`` "unknown" included: then no mask is written), 2 (bad
 arguments, recording or labels).
@@ -43,7 +50,7 @@ from services.common.config import int_pixel_arg
 
 PROG = "python -m services.vision"
 #: Offline commands; anything else on the command line is the service's flags.
-SUBCOMMANDS = ("segment", "evaluate")
+SUBCOMMANDS = ("segment", "evaluate", "overlay")
 
 
 class _UsageError(ValueError):
@@ -232,6 +239,72 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_overlay_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("overlay", help="draw what clicks on a recorded frame select, one panel per backend",
+                       description="Segment at every --at click of one recorded frame as the service does "
+                                   "(sec. 4.2, one frame) and draw the selected masks, clicks, class names and "
+                                   "confidences over the colour image; one panel per --backend, side by side.")
+    p.add_argument("--replay", type=Path, required=True, metavar="FOLDER", help="a recording folder (see replay.py)")
+    p.add_argument("--frame", type=int, default=None, metavar="N", help="the frame: the NNNNNN of its file names "
+                   "(default: the first)")
+    p.add_argument("--at", required=True, type=int_pixel_arg, action="append", metavar="U,V",
+                   help="a click: column,row (repeat for more clicks)")
+    p.add_argument("--backend", action="append", choices=sorted(BACKENDS), default=None,
+                   help=f"a segmentation backend (repeat for panels side by side; default {DEFAULT_BACKEND})")
+    p.add_argument("--out", type=Path, required=True, metavar="IMAGE.png", help="where to write the image")
+    p.add_argument("--radius-px", type=_radius, default=USER_POINT_RADIUS_PX, metavar="R",
+                   help=f"user-point radius in pixels (default {USER_POINT_RADIUS_PX:g}, sec. 4.2)")
+    p.add_argument("--graspable", default=None, metavar="A,B,...",
+                   help="graspable class names (default: every class of each backend)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(func=cmd_overlay)
+
+
+def cmd_overlay(args: argparse.Namespace) -> int:
+    from services.vision.overlay import Pick, draw_panel, side_by_side
+
+    replay = Replay(args.replay)
+    number = _first_frame(replay, args)
+    frame = replay.frame(number)
+    h, w = frame.shape
+    for u, v in args.at:
+        if not (0 <= u < w and 0 <= v < h):
+            raise _UsageError(f"--at {u},{v} lies outside the {w}x{h} image")
+    panels, report = [], []
+    for backend in args.backend or [DEFAULT_BACKEND]:
+        segmenter = make_segmenter(backend)
+        graspable_text = args.graspable if args.graspable is not None else ",".join(segmenter.classes)
+        segmenter, graspable = _segmenter(argparse.Namespace(backend=backend, graspable=graspable_text))
+        picks, start = [], time.perf_counter()
+        for uv in args.at:
+            result = select_and_vote([segmenter.segment_at(frame, uv)], uv, graspable, args.radius_px)
+            inst = result.instance
+            picks.append(Pick(uv, result.mask, result.class_name, inst.confidence if inst is not None else 0.0))
+        per_click_s = (time.perf_counter() - start) / len(args.at)
+        panels.append(draw_panel(frame.color_rgb, picks, f"{backend}: {per_click_s:.2f} s per click"))
+        report.append({"backend": backend, "seconds_per_click": round(per_click_s, 4), "clicks": [
+            {"click_uv": list(p.pixel_uv), "name": p.class_name if p.mask is not None else None,
+             "confidence": round(p.confidence, 4),
+             "image_share": round(float(np.count_nonzero(p.mask)) / (w * h), 4) if p.mask is not None else 0.0}
+            for p in picks]})
+    image = side_by_side(panels)
+    if not cv2.imwrite(str(args.out), image[..., ::-1]):
+        raise _UsageError(f"--out {args.out}: could not be written")
+    if args.json:
+        print(json.dumps({"replay": str(replay.folder), "frame": number, "out": str(args.out), "panels": report},
+                         indent=2))
+        return 0
+    for panel in report:
+        print(f"{panel['backend']} on frame {number:06d} of {replay.folder}: {panel['seconds_per_click']:.2f} s per click")
+        for i, click in enumerate(panel["clicks"], 1):
+            u, v = click["click_uv"]
+            what = (f"{click['name']} {click['confidence']:.2f}, {100 * click['image_share']:.1f} % of the image"
+                    if click["name"] is not None else "nothing selected")
+            print(f"  {i:>2} ({u}, {v}): {what}")
+    print(f"-> {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description="Offline commands of the vision service (ch. 4) on a "
                                      "recording.", epilog=f"Without a COMMAND, {PROG} runs the service; "
@@ -239,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     add_segment_parser(sub)
     add_evaluate_parser(sub)
+    add_overlay_parser(sub)
     return parser
 
 
