@@ -231,11 +231,39 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
                       object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments)
 
 
+def crop_window(frame: RGBD, center_base: np.ndarray, radius_m: float) -> np.ndarray:
+    """(H, W) bool: the pixels whose rays can meet the ball of ``radius_m`` round ``center_base``
+    (a box round its image), so that only they are deprojected (a 0.15 m ball at 0.4 m covers about
+    a fifth of a D435 image); every pixel when the ball reaches behind the camera."""
+    h, w = frame.shape
+    window = np.zeros((h, w), bool)
+    T_cam_base = np.linalg.inv(frame.T_base_cam)
+    c = T_cam_base[:3, :3] @ center_base + T_cam_base[:3, 3]
+    z_near = c[2] - radius_m
+    if z_near <= 1e-3:
+        window[:] = True
+        return window
+    z_far = c[2] + radius_m
+    k = frame.intrinsics
+
+    def extent(centre: float, focal: float, principal: float, size: int) -> tuple[int, int]:
+        # Over the ball's bounding cube, x/z is largest at the largest x and, for x > 0, the nearest z.
+        low, high = centre - radius_m, centre + radius_m
+        lo = principal + focal * low / (z_near if low < 0 else z_far)
+        hi = principal + focal * high / (z_near if high > 0 else z_far)
+        return int(np.clip(np.floor(lo), 0, size)), int(np.clip(np.ceil(hi) + 1, 0, size))
+
+    u0, u1 = extent(c[0], k.fx_px, k.cx_px, w)
+    v0, v1 = extent(c[1], k.fy_px, k.cy_px, h)
+    window[v0:v1, u0:u1] = True
+    return window
+
+
 def _view_cloud(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> o3d.geometry.PointCloud:
     """One view's crop in B: voxelized, outliers dropped, normals towards its camera."""
-    valid = frame.depth_m > 0
-    points = frame.points_base(valid)
     radius = params.crop_radius_m
+    valid = (frame.depth_m > 0) & crop_window(frame, center, radius)
+    points = frame.points_base(valid)
     keep = np.linalg.norm(points - center, axis=1) <= radius
     if keep.sum() < params.min_view_points:
         raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {radius} m of the selected point "
@@ -254,7 +282,7 @@ def _object_points(frame: RGBD, mask: np.ndarray, center: np.ndarray, radius: fl
     mask = np.asarray(mask)
     if mask.shape != frame.shape:
         raise FusionError(f"mask {index} is {mask.shape}, its frame {frame.shape}")
-    points = frame.points_base(mask)
+    points = frame.points_base(mask.astype(bool) & crop_window(frame, center, radius))
     return points[np.linalg.norm(points - center, axis=1) <= radius]
 
 

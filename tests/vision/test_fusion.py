@@ -148,3 +148,20 @@ def test_bad_fusion_parameters_are_refused_naming_the_field():
         load_settings(VisionConfig, None, ["fusion.crop_radius_m=0.002"])
     with pytest.raises(ConfigError, match="fusion.icp_iterations: Input should be a valid integer"):
         load_settings(VisionConfig, None, ["fusion.icp_iterations=2.5"])
+
+
+def test_the_crop_window_holds_every_pixel_of_the_crop(views):
+    """Only the pixels of the window are deprojected: none whose point lies in the crop ball is outside it."""
+    from services.vision.fusion import crop_window
+    frames, _, _, center = views
+    radius = DEFAULT_FUSION.crop_radius_m
+    for frame in frames:
+        valid = frame.depth_m > 0
+        points = frame.points_base(valid)
+        for c in (center, center + (0.1, -0.05, 0.0), center + (0.0, 0.0, 0.25)):
+            window = crop_window(frame, c, radius)
+            inside = np.linalg.norm(points - c, axis=1) <= radius
+            assert not (inside & ~window[valid]).any()
+            assert window.mean() < 0.9                                   # and it is a window, not the image
+    behind = frames[0].T_base_cam[:3, 3] - 0.05 * frames[0].T_base_cam[:3, 2]   # the ball reaches behind the camera
+    assert crop_window(frames[0], behind, radius).all()
