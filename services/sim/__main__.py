@@ -5,13 +5,15 @@
     python -m services.sim objects
     python -m services.sim capture --objects mug,banana --seed 1 [--frames N] --out DIR [--overwrite]
     python -m services.sim export-models DIR [--objects mug,banana|all] [--seed S]
+    python -m services.sim generate --out DIR --scenes N --seed S [--size WxH] [--overwrite]
 
 A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
 with the base frame) so that a ``--grasp`` given in the base frame is easy to aim. ``export-models``
 writes the meshes of the objects of scene ``--seed`` (their sizes are drawn from the seed, as in
 ``SimWorld.reset``) for ``python -m services.vision.known add NAME --mesh FILE``. ``capture``
 writes a recording that ``--replay`` reads, with ground-truth labels for ``python -m services.vision
-evaluate``.
+evaluate``. ``generate`` writes a domain-randomized data set for training and evaluating
+segmenters (``services/sim/randomized.py``).
 """
 from __future__ import annotations
 
@@ -127,6 +129,34 @@ def cmd_export_models(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT in pixels (e.g. 640x480), got {text!r}") from None
+    if not (16 <= w <= 4096 and 16 <= h <= 4096):
+        raise argparse.ArgumentTypeError(f"size must be 16 to 4096 pixels a side, got {text!r}")
+    return w, h
+
+
+def cmd_generate(args: argparse.Namespace) -> int:
+    from services.sim.randomized import generate
+
+    if args.scenes < 1:
+        raise CommandError(f"--scenes must be >= 1, got {args.scenes}")
+    if args.seed < 0:
+        raise CommandError(f"--seed must be >= 0, got {args.seed}")
+    w, h = args.size
+    try:
+        doc = generate(Path(args.out), args.scenes, args.seed, w, h, overwrite=args.overwrite,
+                       progress=lambda line: print(line, flush=True))
+    except FileExistsError as exc:
+        raise CommandError(str(exc)) from None
+    print(f"-> {args.out}: {doc['count']} scenes {w}x{h}, seed {doc['seed']}, "
+          f"{doc['seconds_per_scene']:.3f} s per scene")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__.split("\n")[0])
     parser.add_argument("--objects-config", help="TOML file of user mesh objects ([[object]] entries)")
@@ -171,6 +201,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default="all", help="'all' or comma-separated names (default: all)")
     p.add_argument("--seed", type=int, default=0, help="the scene seed the objects' sizes are drawn from")
     p.set_defaults(func=cmd_export_models)
+
+    p = sub.add_parser("generate", help="write a domain-randomized data set (scene_NNNNNN.npz + manifest.json)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--scenes", type=int, required=True, help="number of scenes")
+    p.add_argument("--seed", type=int, required=True, help="data set seed (scene i depends on seed and i only)")
+    p.add_argument("--size", type=_size, default=(640, 480), help="image size WxH (default 640x480)")
+    p.add_argument("--overwrite", action="store_true", help="replace a data set already in --out")
+    p.set_defaults(func=cmd_generate)
     return parser
 
 

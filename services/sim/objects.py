@@ -301,7 +301,7 @@ class MeshObject:
     def spec(self) -> ObjectSpec:
         import open3d as o3d
 
-        mesh = o3d.io.read_triangle_mesh(str(self.mesh))
+        mesh = _read_mesh(self.mesh)
         if len(mesh.triangles) == 0:
             raise ValueError(f"{self.mesh}: no triangles could be read (OBJ or STL expected)")
         if len(mesh.triangles) > MAX_VISUAL_TRIANGLES:
@@ -330,8 +330,77 @@ class MeshObject:
             files = sorted(glob.glob(pattern))
             if not files:
                 raise ValueError(f"{self.mesh}: no collision parts match {pattern!r}")
-            return [np.asarray(o3d.io.read_triangle_mesh(f).vertices) for f in files]
+            # A V-HACD file holds one convex part per ``o`` block: each block is a part of its own.
+            return [part for f in files for part in _collision_file_parts(Path(f))]
         return convex_decomposition(vertices, faces, label=str(self.mesh))
+
+
+def read_obj(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``o`` blocks of a Wavefront OBJ as (vertices (V, 3), triangles (F, 3)) each, vertices
+    indexed per block. Quads and n-gons are split into fans (open3d's reader drops them); texture and
+    normal indices are ignored; one block when the file has no ``o`` lines."""
+    vertices: list[list[float]] = []
+    blocks: list[list[list[int]]] = [[]]
+    try:
+        lines = Path(path).read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise ValueError(f"{path}: {exc}") from None
+    for n, line in enumerate(lines, 1):
+        tok = line.split()
+        if not tok:
+            continue
+        try:
+            if tok[0] == "v":
+                vertices.append([float(x) for x in tok[1:4]])
+            elif tok[0] == "o" and blocks[-1]:
+                blocks.append([])
+            elif tok[0] == "f":
+                idx = [int(t.split("/")[0]) for t in tok[1:]]
+                idx = [i - 1 if i > 0 else len(vertices) + i for i in idx]   # OBJ: 1-based, negative = relative
+                blocks[-1] += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+        except (ValueError, IndexError):
+            raise ValueError(f"{path}:{n}: not an OBJ vertex or face line: {line.strip()!r}") from None
+    v_all = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    out = []
+    for faces in blocks:
+        if not faces:
+            continue
+        f = np.asarray(faces, dtype=np.int64)
+        if f.min() < 0 or f.max() >= len(v_all):
+            raise ValueError(f"{path}: a face refers to a vertex that does not exist")
+        used, inverse = np.unique(f, return_inverse=True)
+        out.append((v_all[used], inverse.reshape(-1, 3)))
+    return out
+
+
+def _read_mesh(path: Path):
+    """A triangle mesh (open3d) from an OBJ (all its blocks joined, n-gons split) or any format open3d reads."""
+    import open3d as o3d
+
+    if Path(path).suffix.lower() != ".obj":
+        return o3d.io.read_triangle_mesh(str(path))
+    mesh = o3d.geometry.TriangleMesh()
+    for v, f in read_obj(path):
+        mesh += o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    return mesh
+
+
+def _collision_file_parts(path: Path) -> list[np.ndarray]:
+    """The convex parts of one collision file: each OBJ block with at least 4 vertices (MuJoCo's minimum
+    for a hull; smaller blocks are skipped with a warning), or the whole file of another format."""
+    import open3d as o3d
+
+    if path.suffix.lower() != ".obj":
+        return [np.asarray(o3d.io.read_triangle_mesh(str(path)).vertices)]
+    parts = []
+    for k, (v, _) in enumerate(read_obj(path)):
+        if len(v) < 4:
+            log.warning("%s: part %d has %d vertices (a hull needs 4): skipped", path, k, len(v))
+        else:
+            parts.append(v)
+    if not parts:
+        raise ValueError(f"{path}: no collision part with at least 4 vertices")
+    return parts
 
 
 def convex_decomposition(vertices: np.ndarray, faces: np.ndarray, label: str = "mesh") -> list[np.ndarray]:

@@ -74,7 +74,7 @@ class ObjectState:
 # MJCF
 
 
-def _f(values) -> str:
+def mjcf_numbers(values) -> str:
     return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
 
 
@@ -96,16 +96,19 @@ def _quat_wxyz(R: np.ndarray) -> np.ndarray:
     return q
 
 
-def _geom_xml(g: Geom, name: str, rgba, friction: float, mesh_prefix: str) -> str:
+def object_geom_xml(g: Geom, name: str, rgba, friction: float, mesh_prefix: str, material: str | None = None) -> str:
+    """One geom of an object body; ``material`` (a name in the MJCF's assets) adds a texture or shine."""
     # priority="1": the object's friction, not the table's or the pads', governs all its contacts.
-    attrs = [f'name="{name}"', f'type="{g.type}"', f'rgba="{_f(rgba)}"',
+    attrs = [f'name="{name}"', f'type="{g.type}"', f'rgba="{mjcf_numbers(rgba)}"',
              f'friction="{friction:.4g} 0.005 0.0001"', 'priority="1"']
+    if material is not None:
+        attrs.append(f'material="{material}"')
     if g.fromto is not None:
-        attrs += [f'fromto="{_f(g.fromto)}"', f'size="{_f(g.size)}"']
+        attrs += [f'fromto="{mjcf_numbers(g.fromto)}"', f'size="{mjcf_numbers(g.size)}"']
     elif g.type == "mesh":
         attrs.append(f'mesh="{mesh_prefix}{g.mesh}"')
     else:
-        attrs += [f'size="{_f(g.size)}"', f'pos="{_f(g.pos)}"', f'quat="{_f(g.quat_wxyz)}"']
+        attrs += [f'size="{mjcf_numbers(g.size)}"', f'pos="{mjcf_numbers(g.pos)}"', f'quat="{mjcf_numbers(g.quat_wxyz)}"']
     if g.role == "visual":
         attrs += ['group="1"', 'contype="0"', 'conaffinity="0"', 'density="0"']
     elif g.role == "collision":
@@ -114,7 +117,7 @@ def _geom_xml(g: Geom, name: str, rgba, friction: float, mesh_prefix: str) -> st
 
 
 def _box_xml(name: str, box, rgba: str, extra: str = "") -> str:
-    return f'<geom name="{name}" type="box" size="{_f(box.half_size)}" pos="{_f(box.center)}" rgba="{rgba}" {extra}/>'
+    return f'<geom name="{name}" type="box" size="{mjcf_numbers(box.half_size)}" pos="{mjcf_numbers(box.center)}" rgba="{rgba}" {extra}/>'
 
 
 def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, gripper: Gripper2F85 = GRIPPER,
@@ -127,9 +130,9 @@ def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, grippe
     assets, bodies = [], []
     for k, spec in enumerate(objects):
         for key, mesh in spec.meshes.items():
-            face = f' face="{_f(mesh.faces.astype(int))}"' if mesh.faces is not None else ""
-            assets.append(f'<mesh name="obj{k}_{key}" vertex="{_f(mesh.vertices_m)}"{face}/>')
-        geoms = "\n      ".join(_geom_xml(g, f"obj{k}_g{i}", spec.rgba, spec.friction, f"obj{k}_")
+            face = f' face="{mjcf_numbers(mesh.faces.astype(int))}"' if mesh.faces is not None else ""
+            assets.append(f'<mesh name="obj{k}_{key}" vertex="{mjcf_numbers(mesh.vertices_m)}"{face}/>')
+        geoms = "\n      ".join(object_geom_xml(g, f"obj{k}_g{i}", spec.rgba, spec.friction, f"obj{k}_")
                                 for i, g in enumerate(spec.geoms))
         bodies.append(f'<body name="obj{k}" pos="0 0 {-1 - k}"><freejoint name="obj{k}"/>\n      {geoms}\n    </body>')
 
@@ -139,7 +142,7 @@ def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, grippe
         fingers.append(f"""
       <body name="{name}" pos="0 0 0" gravcomp="1">
         <joint name="{name}" type="slide" axis="{-side} 0 0" range="0 {travel:.6g}" armature="0.01" damping="1"/>
-        <inertial pos="{_f(box.center)}" mass="0.05" diaginertia="2e-5 2e-5 1e-5"/>
+        <inertial pos="{mjcf_numbers(box.center)}" mass="0.05" diaginertia="2e-5 2e-5 1e-5"/>
         {_box_xml(name, box, "0.15 0.15 0.15 1", 'friction="1 0.005 0.0001"')}
       </body>""")
     cam_pos, cam_quat = T_gc[:3, 3], _quat_wxyz(T_gc[:3, :3] @ R_MJCAM_OPTICAL)
@@ -165,15 +168,15 @@ def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, grippe
     <light directional="true" pos="0.5 0 2" dir="0.2 0.1 -1" diffuse="0.45 0.45 0.45" castshadow="false"/>
     <geom name="floor" type="plane" size="3 3 0.1" pos="0 0 {TABLE_TOP_Z_M - 0.75}" rgba="0.45 0.45 0.45 1"/>
     <geom name="table" type="box" size="{hx} {hy} 0.02" pos="{tx} {ty} {TABLE_TOP_Z_M - 0.02}" rgba="0.62 0.5 0.38 1"/>
-    <body name="wrist_target" mocap="true" pos="{_f(p_home)}" quat="{_f(q_home)}"/>
-    <body name="hand" pos="{_f(p_home)}" quat="{_f(q_home)}" gravcomp="1">
+    <body name="wrist_target" mocap="true" pos="{mjcf_numbers(p_home)}" quat="{mjcf_numbers(q_home)}"/>
+    <body name="hand" pos="{mjcf_numbers(p_home)}" quat="{mjcf_numbers(q_home)}" gravcomp="1">
       <freejoint name="hand"/>
       <inertial pos="0 0 -0.1" mass="1.0" diaginertia="0.004 0.004 0.002"/>
       {_box_xml("housing", gripper.housing_box(), "0.2 0.2 0.22 1")}
       {_box_xml("forearm", gripper.forearm_box(), "0.3 0.3 0.32 1")}
-      <geom name="camera_body" type="box" size="0.045 0.0125 0.0125" pos="{_f(cam_box_center)}" rgba="0.1 0.1 0.1 1"
+      <geom name="camera_body" type="box" size="0.045 0.0125 0.0125" pos="{mjcf_numbers(cam_box_center)}" rgba="0.1 0.1 0.1 1"
             contype="0" conaffinity="0"/>
-      <camera name="{CAMERA_NAME}" pos="{_f(cam_pos)}" quat="{_f(cam_quat)}" fovy="{intrinsics.fovy_deg:.6g}"/>
+      <camera name="{CAMERA_NAME}" pos="{mjcf_numbers(cam_pos)}" quat="{mjcf_numbers(cam_quat)}" fovy="{intrinsics.fovy_deg:.6g}"/>
       {"".join(fingers)}
     </body>
     {chr(10).join(bodies)}
@@ -372,7 +375,7 @@ class SimWorld:
         for g in self._collision_geoms[k]:
             R, p = (d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g]) if world else (_mat(m.geom_quat[g]), m.geom_pos[g])
             for i in range(3):
-                a, b = _geom_interval(m, g, R, p, axes[:, i])
+                a, b = geom_interval(m, g, R, p, axes[:, i])
                 lo[i], hi[i] = min(lo[i], a), max(hi[i], b)
         return np.stack([lo, hi])
 
@@ -715,7 +718,7 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-def _geom_interval(m: mujoco.MjModel, g: int, R: np.ndarray, p: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+def geom_interval(m: mujoco.MjModel, g: int, R: np.ndarray, p: np.ndarray, u: np.ndarray) -> tuple[float, float]:
     """The interval geom g (rotation R, position p) covers along the unit direction u: its support function."""
     c, a, size, t = float(u @ p), R.T @ u, m.geom_size[g], m.geom_type[g]
     if t == mujoco.mjtGeom.mjGEOM_MESH:
