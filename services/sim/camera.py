@@ -86,23 +86,27 @@ def _thin_parts(instance_ids: np.ndarray, thin_px: int) -> np.ndarray:
     return thin
 
 
-def occlusion_shadow(z: np.ndarray, fx_baseline_px_m: float, side: int = 1, max_px: int = 64) -> np.ndarray:
+def occlusion_shadow(z: np.ndarray, fx_baseline_px_m: float, side: int = 1) -> np.ndarray:
     """Pixels the second view of an active or stereo sensor cannot see (no reading there).
 
     The second imager (or the projector) sits ``baseline`` along +x (``side`` = 1) of the reference
     one; a pixel is hidden when a nearer surface ``k`` pixels towards that side has a disparity
     larger by more than ``k`` (disparity = fx * baseline / z). That is the band of holes real
     RealSense and Kinect frames show beside the edge of every object standing in front of something.
+    With g = disparity - side * x the test is "some pixel further along the row has a larger g":
+    a running maximum, one pass per row.
     """
     disparity = np.where(z > 0, fx_baseline_px_m / np.maximum(z, 1e-6), 0).astype(np.float32)
-    hidden = np.zeros(z.shape, bool)
-    w = z.shape[1]
-    for k in range(1, min(max_px, w - 1) + 1):
-        if side > 0:
-            hidden[:, :w - k] |= disparity[:, k:] - disparity[:, :w - k] > k
-        else:
-            hidden[:, k:] |= disparity[:, :w - k] - disparity[:, k:] > k
-    return hidden
+    x = np.arange(z.shape[1], dtype=np.float32)
+    if side > 0:
+        g = disparity - x
+        ahead = np.maximum.accumulate(g[:, ::-1], axis=1)[:, ::-1]       # max over j >= x
+        ahead = np.concatenate([ahead[:, 1:], np.full((z.shape[0], 1), -np.inf, np.float32)], axis=1)
+    else:
+        g = disparity + x
+        ahead = np.maximum.accumulate(g, axis=1)                         # max over j <= x
+        ahead = np.concatenate([np.full((z.shape[0], 1), -np.inf, np.float32), ahead[:, :-1]], axis=1)
+    return ahead > g
 
 
 def _flying_pixels(rng: np.random.Generator, z: np.ndarray, edge: np.ndarray, p: float, window_px: int) -> np.ndarray:
@@ -186,6 +190,7 @@ class DepthNoise:
         noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * self.sigma_m(z).astype(np.float32)
         noisy = _flying_pixels(rng, noisy, edge, self.flying_pixel_p, self.edge_window_px)
         noisy = np.round(noisy / self.depth_unit_m) * self.depth_unit_m
+        valid &= (noisy >= self.min_depth_m) & (noisy <= self.max_depth_m)    # a sensor reports its range only
         return np.where(valid & ~holes, noisy, 0).astype(np.float32)
 
 
@@ -254,6 +259,7 @@ class KinectNoise:
         disparity = np.round(fb / np.maximum(noisy, 1e-3) / step) * step
         noisy = fb / np.maximum(disparity, step)
         noisy = np.round(noisy / self.depth_unit_m) * self.depth_unit_m
+        valid &= (noisy >= self.min_depth_m) & (noisy <= self.max_depth_m)    # a sensor reports its range only
         return np.where(valid & ~holes, noisy, 0).astype(np.float32)
 
 

@@ -41,7 +41,7 @@ import numpy as np
 from services.sim import textures as tx
 from services.sim.camera import R_MJCAM_OPTICAL, DepthNoise, KinectNoise
 from services.sim.objects import LIBRARY, MeshObject, ObjectSpec
-from services.sim.world import geom_interval, mjcf_numbers as _n, object_geom_xml
+from services.sim.world import mjcf_numbers as _n, object_geom_xml
 
 log = logging.getLogger(__name__)
 
@@ -123,9 +123,17 @@ class SceneRanges:
             raise ValueError(f"SceneRanges.tilt_deg must lie in [0, 89), got {self.tilt_deg}")
 
 
+#: What each pixel of ``Scene.roles`` shows (for tests and looking at scenes; not saved).
+ROLE_NONE, ROLE_SUPPORT, ROLE_TABLE, ROLE_ROOM, ROLE_ROBOT, ROLE_OBJECT = range(6)
+_ROLE_OF_PREFIX = {"sup": ROLE_SUPPORT, "tab": ROLE_TABLE, "bg": ROLE_ROOM, "rob": ROLE_ROBOT}
+CONTRACT_ARRAYS = ("color_rgb", "depth_m", "instance_ids", "class_names", "object_names", "T_base_obj",
+                   "support_mask", "K", "T_base_cam", "sensor")
+
+
 @dataclass(frozen=True)
 class Scene:
-    """One generated scene: the arrays of the data contract (see the module docstring)."""
+    """One generated scene: the arrays of the data contract (see the module docstring), and beside
+    them what each pixel shows (``roles``, ROLE_*), which is not saved."""
 
     color_rgb: np.ndarray
     depth_m: np.ndarray
@@ -136,10 +144,11 @@ class Scene:
     support_mask: np.ndarray
     K: np.ndarray
     T_base_cam: np.ndarray
-    sensor: str
+    sensor: np.ndarray
+    roles: np.ndarray
 
     def save(self, path: Path) -> None:
-        np.savez_compressed(path, **{k: getattr(self, k) for k in self.__dataclass_fields__})
+        np.savez_compressed(path, **{k: getattr(self, k) for k in CONTRACT_ARRAYS})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -224,7 +233,7 @@ class _Builder:
   <visual>
     <global offwidth="{self.width}" offheight="{self.height}"/>
     <map znear="0.01" zfar="30" shadowclip="3"/>
-    <quality shadowsize="2048"/>
+    <quality shadowsize="1024"/>
     <headlight ambient="{self.ambient:.3g} {self.ambient:.3g} {self.ambient:.3g}"
                diffuse="{self.headlight:.3g} {self.headlight:.3g} {self.headlight:.3g}" specular="0.05 0.05 0.05"/>
   </visual>
@@ -613,13 +622,24 @@ def _objects(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, s
         out.append(_Object(spec, mat, (*rgb, alpha), shiny))
     for k, o in enumerate(out):
         for key, mesh in o.spec.meshes.items():
-            face = f' face="{_n(mesh.faces.astype(int))}"' if mesh.faces is not None else ""
-            b.mesh_assets.append(f'<mesh name="obj{k}_{key}" vertex="{_n(mesh.vertices_m)}"{face}/>')
+            b.mesh_assets.append(f'<mesh name="obj{k}_{key}" {_mesh_data_xml(o.spec.name, key, mesh)}/>')
         geoms = "\n      ".join(object_geom_xml(g, f"obj{k}_g{i}", o.rgba, o.spec.friction, f"obj{k}_", o.material)
                                 for i, g in enumerate(o.spec.geoms))
         park = (100.0 + 3 * k, 0.0, 5.0)                  # out of the way until placed
         b.bodies.append(f'<body name="obj{k}" pos="{_n(park)}"><freejoint name="obj{k}"/>\n      {geoms}\n    </body>')
     return out
+
+
+_MESH_XML: dict[tuple[str, str], str] = {}
+
+
+def _mesh_data_xml(name: str, key: str, mesh) -> str:
+    """The vertex (and face) attributes of a mesh asset, formatted once per scanned mesh: library
+    objects are primitives, and the scanned meshes never change."""
+    if (name, key) not in _MESH_XML:
+        face = f' face="{_n(mesh.faces.astype(int))}"' if mesh.faces is not None else ""
+        _MESH_XML[(name, key)] = f'vertex="{_n(mesh.vertices_m)}"{face}'
+    return _MESH_XML[(name, key)]
 
 
 class _Placer:
@@ -643,13 +663,13 @@ class _Placer:
         mujoco.mj_kinematics(self.m, self.d)
 
     def _bounds(self, k: int) -> np.ndarray:
-        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
-        for g in self.geoms[k]:
-            R, p = self.d.geom_xmat[g].reshape(3, 3), self.d.geom_xpos[g]
-            for i in range(3):
-                a, b = geom_interval(self.m, g, R, p, np.eye(3)[i])
-                lo[i], hi[i] = min(lo[i], a), max(hi[i], b)
-        return np.stack([lo, hi])
+        """(2, 3) world bounds of object k from its geoms' boxes (exact for an upright object, a
+        little loose for a tilted one, which then drops a few millimetres more)."""
+        g = self.geoms[k]
+        R = self.d.geom_xmat[g].reshape(-1, 3, 3)
+        c = self.d.geom_xpos[g] + np.einsum("nij,nj->ni", R, self.m.geom_aabb[g, :3])
+        e = np.einsum("nij,nj->ni", np.abs(R), self.m.geom_aabb[g, 3:])
+        return np.stack([(c - e).min(0), (c + e).max(0)])
 
     def _free(self, k: int) -> bool:
         mujoco.mj_collision(self.m, self.d)
@@ -810,13 +830,17 @@ def _sensor(rng: np.random.Generator, r: SceneRanges) -> tuple[str, DepthNoise |
 
 
 def _camera_effects(rng: np.random.Generator, r: SceneRanges, rgb: np.ndarray) -> np.ndarray:
-    img = rgb.astype(np.float32) / 255.0
-    img = img * _u(rng, r.exposure) * (1 + rng.uniform(-r.white_balance, r.white_balance, 3))
-    img = np.clip(img, 0, 1) ** _u(rng, r.gamma)
+    """Exposure, white balance and gamma (one lookup table per channel), blur, then pixel noise."""
+    gain = _u(rng, r.exposure) * (1 + rng.uniform(-r.white_balance, r.white_balance, 3))
+    gamma = _u(rng, r.gamma)
+    levels = np.arange(256, dtype=np.float64) / 255.0
+    lut = np.stack([np.clip(levels * g, 0, 1) ** gamma for g in gain], axis=1)     # (256, 3)
+    img = cv2.LUT(rgb, (lut * 255 + 0.5).astype(np.uint8).reshape(256, 1, 3))
     if rng.random() < r.blur_p:
         img = cv2.GaussianBlur(img, (0, 0), _u(rng, r.blur_sigma_px))
-    img = img + rng.normal(0, _u(rng, r.pixel_noise), img.shape).astype(np.float32)
-    return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    sigma = _u(rng, r.pixel_noise) * 255
+    noise = rng.standard_normal(img.shape, dtype=np.float32) * sigma
+    return np.clip(img + noise, 0, 255).astype(np.uint8)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -888,11 +912,12 @@ class SceneGenerator:
             body_instance[placer.body[k]] = i
         geom_instance = np.r_[body_instance[m.geom_bodyid], 0]
         instance = geom_instance[geom_ids]
-        names = [m.geom(g).name for g in range(m.ngeom)]
-        is_support = np.r_[[n.startswith("sup_") for n in names], False]
+        role = np.array([_ROLE_OF_PREFIX.get(m.geom(g).name.split("_")[0], ROLE_NONE) for g in range(m.ngeom)] +
+                        [ROLE_NONE], np.uint8)
+        role[:-1][geom_instance[:-1] > 0] = ROLE_OBJECT
+        is_support = role == ROLE_SUPPORT
         # Support: the top surface of table, mats and sheets (not the table's sides, below its top).
-        p_base = _backproject(depth, view)
-        support = is_support[geom_ids] & (p_base[..., 2] > -0.003) & (instance == 0)
+        support = is_support[geom_ids] & (_height_in_base(depth, view) > -0.003) & (instance == 0)
         luma = np.r_[m.geom_rgba[:, :3] @ LUMA, 1.0]
         shiny_geom = np.r_[m.mat_specular[np.maximum(m.geom_matid, 0)] > 0.5, False]
         shiny_geom[:-1] &= m.geom_matid >= 0
@@ -913,6 +938,7 @@ class SceneGenerator:
             K=view.K.astype(np.float64),
             T_base_cam=view.T_base_cam.astype(np.float64),
             sensor=np.array(sensor_name),
+            roles=role[geom_ids],
         )
 
     def close(self) -> None:
@@ -932,15 +958,14 @@ def _T(d: mujoco.MjData, body: int) -> np.ndarray:
     return T
 
 
-def _backproject(depth: np.ndarray, v: _View) -> np.ndarray:
-    """(H, W, 3) points in B of a z-depth image through K and T_base_cam."""
+def _height_in_base(depth: np.ndarray, v: _View) -> np.ndarray:
+    """(H, W) z in B of the points of a z-depth image, through K and T_base_cam."""
     h, w = depth.shape
-    u, vv = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    K = v.K
-    x = (u - K[0, 2]) / K[0, 0] * depth
-    y = (vv - K[1, 2]) / K[1, 1] * depth
-    p_c = np.stack([x, y, depth], -1)
-    return p_c @ v.T_base_cam[:3, :3].T + v.T_base_cam[:3, 3]
+    K, T = v.K, v.T_base_cam
+    rx = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]
+    ry = (np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]
+    ray_z = T[2, 0] * rx[None, :] + T[2, 1] * ry[:, None] + T[2, 2]     # z in B of the ray with unit z_C
+    return depth * ray_z + T[2, 3]
 
 
 # ------------------------------------------------------------------------------------------------

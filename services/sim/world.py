@@ -375,7 +375,7 @@ class SimWorld:
         for g in self._collision_geoms[k]:
             R, p = (d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g]) if world else (_mat(m.geom_quat[g]), m.geom_pos[g])
             for i in range(3):
-                a, b = geom_interval(m, g, R, p, axes[:, i])
+                a, b = _geom_interval(m, g, R, p, axes[:, i])
                 lo[i], hi[i] = min(lo[i], a), max(hi[i], b)
         return np.stack([lo, hi])
 
@@ -718,7 +718,7 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-def geom_interval(m: mujoco.MjModel, g: int, R: np.ndarray, p: np.ndarray, u: np.ndarray) -> tuple[float, float]:
+def _geom_interval(m: mujoco.MjModel, g: int, R: np.ndarray, p: np.ndarray, u: np.ndarray) -> tuple[float, float]:
     """The interval geom g (rotation R, position p) covers along the unit direction u: its support function."""
     c, a, size, t = float(u @ p), R.T @ u, m.geom_size[g], m.geom_type[g]
     if t == mujoco.mjtGeom.mjGEOM_MESH:
