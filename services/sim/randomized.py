@@ -45,7 +45,7 @@ from services.sim.world import mjcf_numbers as _n, object_geom_xml
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2                # 1: the first 300-scene set (train-v1)
 ASSET_DIR = Path(__file__).parent / "assets" / "ycb"
 SCENE_FILE = "scene_{:06d}.npz"
 MANIFEST_FILE = "manifest.json"
@@ -74,9 +74,9 @@ class SceneRanges:
     frame_p: float = 0.4                                    # an aluminium profile frame
     border_structure_p: float = 0.6                         # a robot-like structure placed at the image border
     # --- lighting
-    lights: tuple[int, int] = (1, 4)
-    light_diffuse: tuple[float, float] = (0.15, 0.8)        # per light, before the colour tint
-    ambient: tuple[float, float] = (0.05, 0.45)
+    lights: tuple[int, int] = (1, 4)                        # ceiling lamps, windows, desk lamps
+    light_diffuse: tuple[float, float] = (0.2, 0.8)         # per light, before the colour tint
+    ambient: tuple[float, float] = (0.12, 0.5)              # headlight ambient: rooms are lit from everywhere
     shadow_p: float = 0.3                                   # shadows cost about 0.1 s a frame
     # --- the camera
     height_m: tuple[float, float] = (0.3, 1.2)              # above the table top (issue 12)
@@ -85,7 +85,7 @@ class SceneRanges:
     fovy_deg: tuple[float, float] = (40.0, 70.0)            # vertical field of view (issue 12)
     principal_jitter: float = 0.03                          # +- principal point offset, fraction of the size
     look_jitter_m: float = 0.04                             # +- look-at point around the objects' centre
-    max_view_m: float = 1.6                                 # camera to look-at point at most this far (objects
+    max_view_m: float = 1.4                                 # camera to look-at point at most this far (objects
                                                             # span few pixels beyond)
     # --- objects
     objects: tuple[int, int] = (1, 15)                      # per scene (issue 12)
@@ -104,12 +104,12 @@ class SceneRanges:
     kinect_p: float = 0.35                                  # share of Kinect-like depth (else D435-like)
     kinect_min_view_m: float = 0.65                         # a Kinect sees nothing nearer than 0.5 m
     # --- the colour image
-    exposure: tuple[float, float] = (0.6, 1.5)
+    brightness: tuple[float, float] = (0.22, 0.6)           # mean level auto-exposure brings a frame to
     white_balance: float = 0.12                             # +- gain per channel
-    gamma: tuple[float, float] = (0.8, 1.25)
+    gamma: tuple[float, float] = (0.8, 1.25)                # tone curve of the camera's processing
     pixel_noise: tuple[float, float] = (0.0, 0.03)          # Gaussian, fraction of full scale
-    blur_p: float = 0.3
-    blur_sigma_px: tuple[float, float] = (0.3, 1.2)
+    blur_p: float = 0.3                                     # frames a little out of focus or in motion
+    blur_sigma_px: tuple[float, float] = (0.3, 1.2)         # ... by this much
 
     def __post_init__(self):
         for name, value in asdict(self).items():
@@ -119,7 +119,7 @@ class SceneRanges:
                 raise ValueError(f"SceneRanges.{name} must be (low, high) with low <= high, got {value}")
         if self.objects[0] < 1:
             raise ValueError(f"SceneRanges.objects must start at 1 or more, got {self.objects}")
-        if not 0 <= self.tilt_deg[0] and self.tilt_deg[1] < 89:
+        if not (0 <= self.tilt_deg[0] and self.tilt_deg[1] < 89):
             raise ValueError(f"SceneRanges.tilt_deg must lie in [0, 89), got {self.tilt_deg}")
 
 
@@ -369,8 +369,9 @@ def _cloth(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, cen
             _surface_texture(rng, 64, {"flat": 1, "stripes": 1, "checker": 0.5, "scanned": 0.5}, scans)
         mat = b.material(texture=b.texture(img), specular=0.05)
         th = float(rng.uniform(0.0002, 0.0008))
-        b.geom("sup", "box", (half[0], half[1], th), (c[0], c[1], 0.0035 + th), mat,
-               quat=_yaw_quat(rng.uniform(-np.pi, np.pi)), collide=False)
+        # Above any mat (3 mm at most) so that the two never cut through each other; objects rest on it.
+        b.geom("sup", "box", (half[0], half[1], th), (c[0], c[1], 0.0032 + th), mat,
+               quat=_yaw_quat(rng.uniform(-np.pi, np.pi)))
 
 
 def _room(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, scans: list[Path]) -> None:
@@ -557,8 +558,10 @@ def _structures(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table
                 break
     for p_kind in (r.robot_p, r.frame_p):
         if rng.random() < p_kind:
+            # Anywhere from inside the objects' region (they are then placed around it: a robot base
+            # right beside a can is what merged them in the real frames) to well behind it.
             a = rng.uniform(-np.pi, np.pi)
-            d = clear_m + rng.uniform(0.15, 0.6)
+            d = clear_m * rng.uniform(0.3, 1.0) + rng.uniform(0.05, 0.6)
             xy = center + d * np.array([math.cos(a), math.sin(a)])
             if np.linalg.norm(xy - v.T_base_cam[:2, 3]) > 0.25:
                 place(xy)
@@ -771,7 +774,7 @@ class _GL:
         try:
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, con)
             con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
-            scn = mujoco.MjvScene(m, maxgeom=4000)
+            scn = mujoco.MjvScene(m, maxgeom=m.ngeom + 100)
             cam = mujoco.MjvCamera()
             cam.type, cam.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, m.camera("gen").id
             opt = mujoco.MjvOption()
@@ -830,8 +833,9 @@ def _sensor(rng: np.random.Generator, r: SceneRanges) -> tuple[str, DepthNoise |
 
 
 def _camera_effects(rng: np.random.Generator, r: SceneRanges, rgb: np.ndarray) -> np.ndarray:
-    """Exposure, white balance and gamma (one lookup table per channel), blur, then pixel noise."""
-    gain = _u(rng, r.exposure) * (1 + rng.uniform(-r.white_balance, r.white_balance, 3))
+    """Auto-exposure, white balance and gamma (one lookup table per channel), blur, then pixel noise."""
+    mean = max(float(rgb.mean()) / 255.0, 0.01)
+    gain = float(np.clip(_u(rng, r.brightness) / mean, 0.5, 5.0)) * (1 + rng.uniform(-r.white_balance, r.white_balance, 3))
     gamma = _u(rng, r.gamma)
     levels = np.arange(256, dtype=np.float64) / 255.0
     lut = np.stack([np.clip(levels * g, 0, 1) ** gamma for g in gain], axis=1)     # (256, 3)
