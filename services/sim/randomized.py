@@ -97,6 +97,7 @@ class SceneRanges:
     lying_p: float = 0.2                                    # an object dropped in a random orientation
     hue_jitter: float = 0.08                                # hue move of an object's palette colour
     object_texture_p: float = 0.35                          # library objects with a printed texture
+    two_tone_p: float = 0.25                                # objects of several parts in two colours
     table_colored_p: float = 0.08                           # objects the colour of the table (depth must tell)
     shiny_p: float = 0.15                                   # objects with a specular finish (besides metal ones)
     settle_s: float = 0.35                                  # physics after placing: contacts and leaning settle
@@ -301,14 +302,15 @@ def _surface_texture(rng: np.random.Generator, n: int, kinds: dict[str, float], 
     if kind == "scanned" and scans:
         return tx.scanned(rng, n, scans)
     return {"wood": tx.wood, "carpet": tx.carpet, "checker": tx.checker, "gradient": tx.gradient,
-            "flat": tx.flat, "noise": tx.noise, "stripes": tx.stripes, "scanned": tx.noise}[kind](rng, n)
+            "flat": tx.flat, "noise": tx.noise, "stripes": tx.stripes, "two_tone": tx.two_tone,
+            "scanned": tx.noise}[kind](rng, n)
 
 
 TABLE_TEXTURES = {"wood": 4, "flat": 2, "noise": 1, "checker": 0.5, "gradient": 0.5, "scanned": 0.7, "stripes": 0.3}
 FLOOR_TEXTURES = {"carpet": 4, "wood": 2, "checker": 1, "flat": 1, "noise": 1}
 WALL_TEXTURES = {"flat": 4, "gradient": 1, "noise": 1, "stripes": 0.3}
 CLOTH_TEXTURES = {"flat": 2, "checker": 1, "stripes": 1, "noise": 1, "carpet": 1, "scanned": 0.5}
-OBJECT_TEXTURES = {"stripes": 2, "noise": 1, "checker": 0.5, "gradient": 1, "scanned": 1.5}
+OBJECT_TEXTURES = {"stripes": 2, "noise": 1, "checker": 0.5, "gradient": 1, "scanned": 1.5, "two_tone": 1.5}
 
 
 def _table(b: _Builder, rng: np.random.Generator, r: SceneRanges, scans: list[Path]) -> _Table:
@@ -592,6 +594,7 @@ class _Object:
     material: str
     rgba: tuple
     shiny: bool
+    second: tuple[str, tuple, frozenset] | None = None    # a second material, its rgba and the geoms wearing it
 
 
 def _objects(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, scans: list[Path]) -> list[_Object]:
@@ -622,11 +625,24 @@ def _objects(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, s
         mat = b.material(rgba=(*rgb, alpha), texture=b.texture(texture, cube=True) if texture is not None else None,
                          specular=rng.uniform(0.5, 1.0) if shiny else rng.uniform(0.0, 0.3),
                          shininess=rng.uniform(0.5, 1.0) if shiny else rng.uniform(0.0, 0.4))
-        out.append(_Object(spec, mat, (*rgb, alpha), shiny))
+        second = None
+        n_geoms = len(spec.geoms)
+        if n_geoms > 1 and rng.random() < r.two_tone_p:
+            # Two-coloured objects (a drill with a black grip, a bottle with its cap): a run of the
+            # geoms in a second colour, often a dark one.
+            rgb2 = (tx.jitter_color(rng, (0.08, 0.08, 0.08), 0.5, 0.2, 0.08) if rng.random() < 0.5
+                    else tx.random_color(rng))
+            start, length = int(rng.integers(n_geoms)), int(rng.integers(1, n_geoms))
+            geoms = frozenset((start + j) % n_geoms for j in range(length))
+            second = (b.material(rgba=(*rgb2, alpha), specular=rng.uniform(0, 0.5)), (*rgb2, alpha), geoms)
+        out.append(_Object(spec, mat, (*rgb, alpha), shiny, second))
     for k, o in enumerate(out):
         for key, mesh in o.spec.meshes.items():
             b.mesh_assets.append(f'<mesh name="obj{k}_{key}" {_mesh_data_xml(o.spec.name, key, mesh)}/>')
-        geoms = "\n      ".join(object_geom_xml(g, f"obj{k}_g{i}", o.rgba, o.spec.friction, f"obj{k}_", o.material)
+        def look(i: int, o: _Object = o) -> tuple:
+            return (o.second[1], o.second[0]) if o.second and i in o.second[2] else (o.rgba, o.material)
+
+        geoms = "\n      ".join(object_geom_xml(g, f"obj{k}_g{i}", look(i)[0], o.spec.friction, f"obj{k}_", look(i)[1])
                                 for i, g in enumerate(o.spec.geoms))
         park = (100.0 + 3 * k, 0.0, 5.0)                  # out of the way until placed
         b.bodies.append(f'<body name="obj{k}" pos="{_n(park)}"><freejoint name="obj{k}"/>\n      {geoms}\n    </body>')

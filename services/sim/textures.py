@@ -120,6 +120,16 @@ def stripes(rng: np.random.Generator, n: int) -> np.ndarray:
     return _to_u8(img)
 
 
+def two_tone(rng: np.random.Generator, n: int) -> np.ndarray:
+    """Two colours split by a line, often one of them dark: two-coloured products and tools."""
+    a = np.asarray(random_color(rng))
+    b = np.asarray(jitter_color(rng, (0.08, 0.08, 0.08), 0.5, 0.2, 0.08) if rng.random() < 0.5 else random_color(rng))
+    y, x = np.mgrid[0:n, 0:n] / n
+    angle = rng.uniform(0, np.pi)
+    side = (x - 0.5) * np.cos(angle) + (y - 0.5) * np.sin(angle) > rng.uniform(-0.3, 0.3)
+    return _to_u8(np.where(side[..., None], a, b))
+
+
 @lru_cache(maxsize=None)
 def _scan(path: str) -> np.ndarray:
     img = cv2.imread(path, cv2.IMREAD_COLOR)
