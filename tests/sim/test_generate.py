@@ -90,7 +90,41 @@ def test_depth_agrees_with_camera_pose_intrinsics_and_poses(scenes):
             if mask.sum() < 30:
                 continue
             p = np.median(_backproject(s, mask), axis=0)
-            assert np.linalg.norm(p - s.T_base_obj[k - 1, :3, 3]) < 0.2, (s.object_names[k - 1], p)
+            # The object frame's origin is the bottom centre of its footprint; the largest object
+            # (a hammer, 0.33 m long) keeps its visible middle within 0.18 m of it.
+            d = p - s.T_base_obj[k - 1, :3, 3]
+            assert np.linalg.norm(d[:2]) < 0.18 and -0.05 < d[2] < 0.3, (s.object_names[k - 1], d)
+
+
+def test_the_render_follows_K_and_T_base_cam():
+    """Small spheres at known points in B appear where K and T_base_cam project them, at the depth
+    they have: the principal point offset and the optical frame convention hold."""
+    import mujoco
+    from services.sim.randomized import _GL, _camera, _camera_xml
+
+    rng = np.random.default_rng(3)
+    points = np.array([[0.1, 0.05, 0.02], [-0.1, 0.1, 0.0], [0.0, -0.12, 0.05]])
+    geoms = "".join(f'<geom type="sphere" size="0.01" pos="{p[0]} {p[1]} {p[2]}"/>' for p in points)
+    gl = _GL(320, 240)
+    try:
+        for _ in range(3):
+            view = _camera(rng, SceneRanges(principal_jitter=0.1), np.zeros(3), 320, 240, 0.3)
+            xml = (f'<mujoco><visual><global offwidth="320" offheight="240"/></visual><statistic extent="1" '
+                   f'center="0 0 0"/><worldbody>{_camera_xml(view, 320, 240)}{geoms}</worldbody></mujoco>')
+            m = mujoco.MjModel.from_xml_string(xml)
+            d = mujoco.MjData(m)
+            mujoco.mj_forward(m, d)
+            _, depth, geom_ids = gl.render(m, d, shadows=False)
+            T_cam_base = np.linalg.inv(view.T_base_cam)
+            for g, p in enumerate(points):
+                p_c = T_cam_base[:3, :3] @ p + T_cam_base[:3, 3]
+                uv = (view.K @ p_c)[:2] / p_c[2]
+                v, u = np.nonzero(geom_ids == g)
+                assert len(u) > 5
+                np.testing.assert_allclose([u.mean() + 0.5, v.mean() + 0.5], uv, atol=0.7)
+                assert abs(depth[v, u].min() - (p_c[2] - 0.01)) < 0.003
+    finally:
+        gl.close()
 
 
 def test_depth_is_zero_only_where_the_sensor_loses_it(scenes):
