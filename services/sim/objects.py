@@ -299,8 +299,6 @@ class MeshObject:
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)
 
     def spec(self) -> ObjectSpec:
-        import open3d as o3d
-
         mesh = _read_mesh(self.mesh)
         if len(mesh.triangles) == 0:
             raise ValueError(f"{self.mesh}: no triangles could be read (OBJ or STL expected)")
@@ -318,8 +316,6 @@ class MeshObject:
                           self.mass_kg, self.friction, meshes)
 
     def _collision_parts(self, vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
-        import open3d as o3d
-
         pattern = self.collision
         if pattern is None:
             for cand in (self.mesh.parent / "collision_*.obj", self.mesh.with_suffix("") / "collision_*.obj"):

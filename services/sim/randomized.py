@@ -361,8 +361,8 @@ def _cloth(b: _Builder, rng: np.random.Generator, r: SceneRanges, t: _Table, cen
                          repeat=(rng.uniform(1, 4),) * 2, specular=0.05)
         b.geom("sup", "box", (half[0], half[1], th), (c[0], c[1], th), mat, quat=_yaw_quat(rng.uniform(-0.3, 0.3)))
     for _ in range(int(rng.integers(r.sheets[0], r.sheets[1] + 1))):
-        kind = rng.integers(3)                  # paper (A4 / A5), card, napkin
-        half = [(0.105, 0.148), (0.074, 0.105), (0.043, 0.027)][kind] if kind < 2 else (0.1, 0.1)
+        kind = rng.integers(3)                  # paper (A4, A5) or a napkin
+        half = [(0.105, 0.148), (0.074, 0.105), (0.1, 0.1)][kind]
         half = np.asarray(half) * rng.uniform(0.7, 1.2)
         c = center + rng.uniform(-0.4, 0.4, 2)
         if not _on_table(t, c, float(np.max(half))):
