@@ -145,6 +145,25 @@ def test_depth_is_zero_only_where_the_sensor_loses_it(scenes):
         assert abs(float(out.mean()) - 1.0) < 0.01
 
 
+def test_holes_lie_only_at_edges_in_shadows_and_on_dark_parts():
+    """A box in front of a wall, half of it black: both models leave holes only in the band around
+    its contour, in the occlusion band beside it and on the black half; the rest reads depth."""
+    z = np.full((40, 120), 1.2, np.float32)
+    z[10:30, 50:80] = 0.7
+    ids = np.zeros(z.shape, np.int32)
+    ids[10:30, 50:80] = 1
+    luma = np.ones(z.shape, np.float32)
+    luma[10:30, 65:80] = 0.0
+    for noise in (DepthNoise(stereo_shadow=True, flying_pixel_p=0.3, planar_edges=True), KinectNoise()):
+        out = noise.apply(np.random.default_rng(1), z, ids, luma, fx_px=400.0)
+        allowed = np.zeros(z.shape, bool)
+        allowed[6:34, 46:84] = True                                  # the contour band (a 5 px test window, dilated)
+        allowed[10:30, 30:50] = True                                 # the occlusion band: 12 or 18 px wide, on -x
+        allowed[10:30, 65:80] = True                                 # the black half
+        assert (out[~allowed] > 0).all(), type(noise).__name__
+        assert (out[10:30, 40:46] == 0).all()                        # the shadow itself, beyond the contour band
+
+
 def test_background_structures_are_present_and_not_objects(scenes):
     _, ss = scenes
     robot = sum(int((s.roles == ROLE_ROBOT).sum()) for s in ss)
