@@ -16,6 +16,7 @@ import cv2
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.special import ndtr
 
 from schemas.sensing import Intrinsics
 
@@ -94,7 +95,8 @@ def occlusion_shadow(z: np.ndarray, fx_baseline_px_m: float, side: int = 1) -> n
     larger by more than ``k`` (disparity = fx * baseline / z). That is the band of holes real
     RealSense and Kinect frames show beside the edge of every object standing in front of something.
     With g = disparity - side * x the test is "some pixel further along the row has a larger g":
-    a running maximum, one pass per row.
+    a running maximum, one pass per row. The band at the image border that the second view does not
+    cover (the black stripe at the left of every D435 frame) is hidden as well.
     """
     disparity = np.where(z > 0, fx_baseline_px_m / np.maximum(z, 1e-6), 0).astype(np.float32)
     x = np.arange(z.shape[1], dtype=np.float32)
@@ -106,7 +108,9 @@ def occlusion_shadow(z: np.ndarray, fx_baseline_px_m: float, side: int = 1) -> n
         g = disparity + x
         ahead = np.maximum.accumulate(g, axis=1)                         # max over j <= x
         ahead = np.concatenate([np.full((z.shape[0], 1), -np.inf, np.float32), ahead[:, :-1]], axis=1)
-    return ahead > g
+    # The border band the second view does not cover: a pixel whose match would fall outside its image.
+    outside = (x[None, :] < disparity) if side > 0 else (x[None, :] + disparity > z.shape[1] - 1)
+    return (ahead > g) | (outside & (z > 0))
 
 
 def _flying_pixels(rng: np.random.Generator, z: np.ndarray, edge: np.ndarray, p: float, window_px: int) -> np.ndarray:
@@ -119,6 +123,24 @@ def _flying_pixels(rng: np.random.Generator, z: np.ndarray, edge: np.ndarray, p:
     fly = edge & (rng.random(z.shape, dtype=np.float32) < p)
     t = rng.random(z.shape, dtype=np.float32)
     return np.where(fly, near + t * (far - near), z)
+
+
+def _uniform(rng: np.random.Generator, shape: tuple[int, int], blob_px: float) -> np.ndarray:
+    """Uniform [0, 1) per pixel; with blob_px > 0 spatially correlated over about that many pixels,
+    so that thresholding it gives holes in blobs and runs, as real depth images have, not salt and pepper."""
+    if blob_px <= 0:
+        return rng.random(shape, dtype=np.float32)
+    return ndtr(_normal(rng, shape, blob_px)).astype(np.float32)
+
+
+def _normal(rng: np.random.Generator, shape: tuple[int, int], blob_px: float) -> np.ndarray:
+    """Standard normal per pixel; with blob_px > 0 smoothed over about that many pixels (the matching
+    window of a stereo sensor correlates its error) and scaled back to unit deviation."""
+    g = rng.standard_normal(shape, dtype=np.float32)
+    if blob_px <= 0:
+        return g
+    g = cv2.GaussianBlur(g, (0, 0), blob_px)
+    return g / max(float(g.std()), 1e-6)
 
 
 @dataclass(frozen=True)
@@ -154,6 +176,7 @@ class DepthNoise:
     flying_pixel_p: float = 0.0      # [choice] chance an edge pixel reads between fore- and background (off)
     stereo_shadow: bool = False      # [choice] holes where the right imager is occluded (off)
     planar_edges: bool = False       # [choice] edges against the local plane, not the raw window range (off)
+    blob_px: float = 0.0             # [choice] holes and noise correlated over this many pixels (0: per pixel)
 
     def __post_init__(self):
         for name in ("edge_hole_p", "dark_hole_p", "shiny_hole_p", "flying_pixel_p"):
@@ -181,13 +204,13 @@ class DepthNoise:
         p_hole[edge] = np.maximum(p_hole[edge], self.edge_hole_p)
         if shiny is not None and self.shiny_hole_p > 0:
             p_hole[shiny] = np.maximum(p_hole[shiny], self.shiny_hole_p)
-        holes = rng.random(z.shape, dtype=np.float32) < p_hole
+        holes = _uniform(rng, z.shape, self.blob_px) < p_hole
         holes |= _thin_parts(instance_ids, self.thin_px)
         if self.stereo_shadow:
             holes |= occlusion_shadow(z, (fx_px or self.stereo_fx_px) * self.baseline_m)
 
         # Disparity noise maps to z noise through the depth-squared law.
-        noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * self.sigma_m(z).astype(np.float32)
+        noisy = z + _normal(rng, z.shape, self.blob_px) * self.sigma_m(z).astype(np.float32)
         noisy = _flying_pixels(rng, noisy, edge, self.flying_pixel_p, self.edge_window_px)
         noisy = np.round(noisy / self.depth_unit_m) * self.depth_unit_m
         valid &= (noisy >= self.min_depth_m) & (noisy <= self.max_depth_m)    # a sensor reports its range only
@@ -222,6 +245,7 @@ class KinectNoise:
     shiny_hole_p: float = 0.5        # [choice] specular surfaces send the pattern away
     flying_pixel_p: float = 0.5      # [choice] mixed readings at contours, common in Kinect clouds
     shadow: bool = True              # [Khoshelham & Elberink 2012] the projector's occlusion shadow
+    blob_px: float = 1.5             # [choice] the 9 px correlation window makes holes and noise come in blobs
 
     def __post_init__(self):
         for name in ("edge_hole_p", "dark_hole_p", "shiny_hole_p", "flying_pixel_p"):
@@ -247,12 +271,12 @@ class KinectNoise:
         p_hole[edge] = np.maximum(p_hole[edge], self.edge_hole_p)
         if shiny is not None:
             p_hole[shiny] = np.maximum(p_hole[shiny], self.shiny_hole_p)
-        holes = rng.random(z.shape, dtype=np.float32) < p_hole
+        holes = _uniform(rng, z.shape, self.blob_px) < p_hole
         holes |= _thin_parts(instance_ids, self.thin_px)
         if self.shadow:
             holes |= occlusion_shadow(z, fb)
 
-        noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * self.sigma_m(z).astype(np.float32)
+        noisy = z + _normal(rng, z.shape, self.blob_px) * self.sigma_m(z).astype(np.float32)
         noisy = _flying_pixels(rng, noisy, edge, self.flying_pixel_p, self.edge_window_px)
         # Quantised disparity: depth takes the values fb / (n * step) only.
         step = self.disparity_step_px

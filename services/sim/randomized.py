@@ -45,7 +45,8 @@ from services.sim.world import mjcf_numbers as _n, object_geom_xml
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = 2                # 1: the first 300-scene set (train-v1)
+GENERATOR_VERSION = 3                # 1: train-v1 (300 scenes); 2: /work/data/gen/train, heldback; 3: blob holes,
+                                     # the D435's left border band, far range
 ASSET_DIR = Path(__file__).parent / "assets" / "ycb"
 SCENE_FILE = "scene_{:06d}.npz"
 MANIFEST_FILE = "manifest.json"
@@ -840,12 +841,15 @@ def _sensor(rng: np.random.Generator, r: SceneRanges) -> tuple[str, DepthNoise |
         k = KinectNoise()
         return "kinect", replace(k, sigma_k_per_m=k.sigma_k_per_m * rng.uniform(0.7, 1.5),
                                  edge_hole_p=rng.uniform(0.2, 0.6), flying_pixel_p=rng.uniform(0.2, 0.8),
-                                 dark_hole_p=rng.uniform(0.3, 0.9), shiny_hole_p=rng.uniform(0.2, 0.8))
+                                 dark_hole_p=rng.uniform(0.3, 0.9), shiny_hole_p=rng.uniform(0.2, 0.8),
+                                 blob_px=rng.uniform(0.5, 2.5))
     d = DepthNoise()
+    # Real D435 frames (../shared/realframes) read the far background to 5 m and more, and their holes
+    # come in blobs beside edges rather than as single pixels.
     return "d435", replace(d, subpixel_px=d.subpixel_px * rng.uniform(0.7, 2.0), edge_hole_p=rng.uniform(0.3, 0.8),
                            dark_hole_p=rng.uniform(0.3, 0.9), shiny_hole_p=rng.uniform(0.1, 0.6),
                            flying_pixel_p=rng.uniform(0.0, 0.5), stereo_shadow=rng.random() < 0.8,
-                           planar_edges=True)
+                           planar_edges=True, max_depth_m=rng.uniform(3.0, 6.0), blob_px=rng.uniform(0.0, 2.5))
 
 
 def _camera_effects(rng: np.random.Generator, r: SceneRanges, rgb: np.ndarray) -> np.ndarray:

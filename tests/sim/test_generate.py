@@ -134,15 +134,17 @@ def test_depth_is_zero_only_where_the_sensor_loses_it(scenes):
     for s in ss:
         assert (s.depth_m >= 0).all() and s.depth_m.max() <= 4.5     # the range, and noise at its end
         assert (s.depth_m > 0).mean() > 0.3
-    # On a flat bright plane in range with no edges neither model makes holes.
-    z = np.full((60, 80), 1.0, np.float32)
+    # On a flat bright plane in range with no edges neither model makes holes, but for the band at
+    # the left border that the second imager (the projector) does not cover: fx * baseline / z wide.
+    z = np.full((60, 120), 1.0, np.float32)
     ids, luma = np.zeros(z.shape, np.int32), np.ones(z.shape, np.float32)
     rng = np.random.default_rng(0)
-    for noise in (DepthNoise(stereo_shadow=True, flying_pixel_p=0.5, planar_edges=True, shiny_hole_p=0.5),
+    for noise in (DepthNoise(stereo_shadow=True, flying_pixel_p=0.5, planar_edges=True, shiny_hole_p=0.5, blob_px=2),
                   KinectNoise()):
         out = noise.apply(rng, z, ids, luma, shiny=np.zeros(z.shape, bool), fx_px=500.0)
-        assert (out > 0).all()
-        assert abs(float(out.mean()) - 1.0) < 0.01
+        band = int(np.ceil(500.0 * noise.baseline_m / 1.0))
+        assert (out[:, :band - 1] == 0).all() and (out[:, band + 1:] > 0).all()
+        assert abs(float(out[:, band + 1:].mean()) - 1.0) < 0.01
 
 
 def test_holes_lie_only_at_edges_in_shadows_and_on_dark_parts():
@@ -160,6 +162,7 @@ def test_holes_lie_only_at_edges_in_shadows_and_on_dark_parts():
         allowed[6:34, 46:84] = True                                  # the contour band (a 5 px test window, dilated)
         allowed[10:30, 30:50] = True                                 # the occlusion band: 12 or 18 px wide, on -x
         allowed[10:30, 65:80] = True                                 # the black half
+        allowed[:, :int(400.0 * noise.baseline_m / 1.2) + 1] = True   # the left border band
         assert (out[~allowed] > 0).all(), type(noise).__name__
         assert (out[10:30, 40:46] == 0).all()                        # the shadow itself, beyond the contour band
 
@@ -192,7 +195,8 @@ def test_occlusion_shadow_lies_beside_the_near_surface_on_one_side():
     z = np.full((20, 100), 1.0, np.float32)
     z[:, 40:60] = 0.6                                  # a box in front of a wall
     hidden = occlusion_shadow(z, 400.0 * 0.05)         # 20 px m: the shadow is 20 * (1/0.6 - 1) = 13 px wide
-    assert hidden[:, 27:40].all() and not hidden[:, :25].any() and not hidden[:, 40:].any()
+    assert hidden[:, 27:40].all() and not hidden[:, 21:25].any() and not hidden[:, 40:].any()
+    assert hidden[:, :19].all()                        # the left border band: 20 px at 1 m
 
 
 def test_obj_reader_splits_ngons_and_blocks(tmp_path, caplog):
