@@ -4,8 +4,9 @@ The dissertation runs Contact-GraspNet on the depth image with a small square ma
 pixel, so that it returns grasps only around that point (Fig. 5.2). Without downloadable weights
 this detector keeps the same input, mask and output, and replaces the network by geometry:
 
-1. Support plane. RANSAC (open3d) on the frame's cloud near the click; heights are measured from
-   it and the gripper is kept ``table_clearance_m`` above it analytically.
+1. Support plane. RANSAC (open3d) on the frame's cloud near the click, the plane right under the
+   clicked object (``services.core.support.fit_support_under_click``, the fit vision's segmentation
+   makes at the same click); heights are measured from it and the gripper is kept ``table_clearance_m`` above it analytically.
 2. Completion. A single view sees only the camera side of an object; the hidden contact faces a
    parallel-jaw grasp needs are inferred with the tabletop assumption that everything above the
    support is solid down to it: a height map (max height per cell) whose columns become surface
@@ -55,7 +56,7 @@ from scipy.spatial import cKDTree
 from services.core.arm import PREGRASP_DISTANCE_M
 from services.core.collision import GripperBoxes, any_point_in_boxes, gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
-from services.core.support import SupportPlane, fit_support_plane
+from services.core.support import SupportPlane, fit_support_under_click
 from services.detect.detector import GraspCandidate, GraspDetector, check_request, mask_side_px, square_mask
 from services.core.frames import RGBD
 
@@ -404,9 +405,9 @@ class AntipodalDetector(GraspDetector):
         scene = frame.points_cam() if scene_points_cam is None else np.asarray(scene_points_cam, float)
         scene = scene[np.linalg.norm(scene - click_cam, axis=1) <= self._crop_radius_m()]
 
-        up_cam = None if frame.T_base_cam is None else np.asarray(frame.T_base_cam)[2, :3]   # base z in C
-        support = fit_support_plane(scene, distance_m=cfg.plane_distance_m, up=up_cam, near_point=click_cam,
-                                    seed=cfg.random_seed)
+        # The plane under the clicked object, as vision's segmentation at the click fits it.
+        support = fit_support_under_click(scene, click_cam, distance_m=cfg.plane_distance_m,
+                                          T_base_cam=frame.T_base_cam, seed=cfg.random_seed)
         if support is None:
             return Detection([], NoGraspReason.NO_SUPPORT, side_px)
         T_cam_table = table_frame(support, click_cam)

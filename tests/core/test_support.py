@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.core.support import PlaneFitParams, fit_support_plane
+from services.core.support import CLICK_PLANE_FIT, PlaneFitParams, fit_support_plane, fit_support_under_click
 
 UP = np.array([0.0, 0.0, 1.0])
 DISTANCE_M = 0.004
@@ -47,6 +47,46 @@ def test_near_a_point_the_table_under_it_is_found_not_a_larger_plane_elsewhere()
     near = fit_support_plane(points, distance_m=DISTANCE_M, up=UP, near_point=click, near_radius_m=0.3)
     assert near.normal @ UP > 0.999 and near.offset_m == pytest.approx(0.0, abs=0.003)
     assert np.median(near.height_m(box)) > 0.01                           # the box stands on it
+
+
+def test_near_a_point_a_larger_lower_plane_in_reach_is_not_its_support():
+    # A table at z = 0 beside a bench 15 cm lower with twice its points, both within the search
+    # radius: the largest plane under the box is the bench; the box stands on the table.
+    table = _patch((0.0, 0.0, 0.0), 0.3, 3000)
+    bench = _patch((0.0, 0.45, -0.15), 0.6, 6000, seed=5)
+    box = _box_on(0.0)
+    points = np.concatenate([table, bench, box])
+    click = box[np.argmax(box[:, 2])]
+    plane = fit_support_plane(points, distance_m=DISTANCE_M, up=UP, near_point=click, near_radius_m=0.6,
+                              params=CLICK_PLANE_FIT)
+    assert plane.normal @ UP > 0.999 and plane.offset_m == pytest.approx(0.0, abs=0.003)
+
+
+def test_a_click_on_a_large_box_top_finds_the_table_and_one_on_the_bare_table_finds_it_too():
+    table = _patch((0.0, 0.0, 0.0), 0.5, 5000)
+    top = _patch((0.0, 0.0, 0.12), 0.2, 1200, seed=6)        # a 20 cm box's top, 12 cm over the table
+    points = np.concatenate([table, top])
+    on_top = fit_support_plane(points, distance_m=DISTANCE_M, up=UP, near_point=(0.0, 0.0, 0.12),
+                               params=CLICK_PLANE_FIT)
+    assert on_top.offset_m == pytest.approx(0.0, abs=0.003)
+    bare = fit_support_plane(points, distance_m=DISTANCE_M, up=UP, near_point=(0.2, 0.2, 0.0), params=CLICK_PLANE_FIT)
+    assert bare.offset_m == pytest.approx(0.0, abs=0.003)
+
+
+def test_the_click_fit_takes_its_prior_from_a_known_camera_pose_only():
+    # In a camera 0.6 m over the table looking straight down; a wall beside with more points.
+    R_base_cam = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+    T_base_cam = np.eye(4)
+    T_base_cam[:3, :3], T_base_cam[:3, 3] = R_base_cam, (0.0, 0.0, 0.6)
+    table = _patch((0.0, 0.0, 0.0), 0.4, 3000)
+    box = _box_on(0.0)
+    click = box[np.argmax(box[:, 2])]
+    to_cam = lambda p: (np.asarray(p) - T_base_cam[:3, 3]) @ R_base_cam
+    points_cam = to_cam(np.concatenate([table, box]))
+    for pose in (T_base_cam, None, np.eye(4)):              # known, none, a placeholder identity
+        plane = fit_support_under_click(points_cam, to_cam(click), distance_m=DISTANCE_M, T_base_cam=pose)
+        np.testing.assert_allclose(R_base_cam @ plane.normal, UP, atol=0.01)
+        assert plane.offset_m == pytest.approx(0.6, abs=0.003)
 
 
 def test_a_larger_plane_above_the_point_is_no_support():
@@ -111,3 +151,5 @@ def test_too_few_points_or_a_bad_setting_give_no_plane_or_a_clear_error():
         PlaneFitParams(max_tilt_deg=120.0)
     with pytest.raises(ValueError, match="ransac_iterations"):
         PlaneFitParams(ransac_iterations=0)
+    with pytest.raises(ValueError, match="support_share"):
+        PlaneFitParams(support_share=0.0)

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from services.core.support import PlaneFitParams, SupportPlane, fit_support_plane
+from services.core.support import (PlaneFitParams, SupportPlane, fit_support_plane, fit_support_under_click,
+                                   up_in_camera)
 
 # --- noise ---------------------------------------------------------------------------------------
 #: Window (px) of the local mean a pixel's noise is measured against; the stereo law sigma = a z^2
@@ -48,6 +49,9 @@ PLANE_SIGMAS = 3.0          # ... or 3 sigma of the noise at the scene's median 
 #: 300 RANSAC iterations [choice]; a steep or badly calibrated real view still finds its table
 #: with 30 deg of tilt allowed from base +z [choice], given a camera pose. 10 % and 3 planes: the defaults.
 PLANE_FIT = PlaneFitParams(max_points=20_000, ransac_iterations=300, max_tilt_deg=30.0)
+#: Side (px) of the window whose median depth is the clicked point: a click on a hole a few pixels
+#: wide (at an edge, on a dark spot) still means the surface around it [choice: the detector's 9 px].
+CLICK_PROBE_PX = 9
 #: A pixel is on the support when within the larger of these of the plane, above it beyond:
 HEIGHT_MIN_M = 0.006        # 6 mm: a phone lying flat (7-9 mm) still stands out of a clean D435 frame
 HEIGHT_SIGMAS = 4.0         # 4 sigma of the noise at that pixel's depth
@@ -151,9 +155,33 @@ def image_support_plane(points_cam: np.ndarray, valid: np.ndarray, distance_m: f
     """The support plane of a depth image ((H, W, 3) points in C, valid mask): the core fit on a
     PLANE_SUBSAMPLE_PX pixel grid, facing the camera and, given the camera pose, facing base +z."""
     sub = (slice(None, None, PLANE_SUBSAMPLE_PX), slice(None, None, PLANE_SUBSAMPLE_PX))
-    up_cam = None if T_base_cam is None else np.asarray(T_base_cam, dtype=np.float64)[2, :3]   # base z in C
-    return fit_support_plane(points_cam[sub][valid[sub]], distance_m=distance_m, up=up_cam,
+    return fit_support_plane(points_cam[sub][valid[sub]], distance_m=distance_m, up=up_in_camera(T_base_cam),
                              params=PLANE_FIT, seed=seed)
+
+
+def click_point_cam(points_cam: np.ndarray, valid: np.ndarray, click_uv: tuple[float, float]) -> np.ndarray | None:
+    """The clicked surface's 3-D point in C: the median of the valid points in the CLICK_PROBE_PX
+    window at ``click_uv`` (u = column, v = row), None when the sensor saw nothing there."""
+    h, w = valid.shape
+    u, v = int(round(click_uv[0])), int(round(click_uv[1]))
+    half = CLICK_PROBE_PX // 2
+    rows, cols = slice(max(v - half, 0), min(v + half + 1, h)), slice(max(u - half, 0), min(u + half + 1, w))
+    window = valid[rows, cols]
+    if not window.any():
+        return None
+    return np.median(points_cam[rows, cols][window], axis=0).astype(np.float64)
+
+
+def click_support_plane(points_cam: np.ndarray, valid: np.ndarray, distance_m: float, click_uv: tuple[float, float],
+                        T_base_cam: np.ndarray | None = None, seed: int = 0) -> SupportPlane | None:
+    """The support plane under the object clicked at ``click_uv``: the core's fit under a click (the
+    detector's too) on the PLANE_SUBSAMPLE_PX grid; the whole image's plane when the click has no depth."""
+    point = click_point_cam(points_cam, valid, click_uv)
+    if point is None:
+        return image_support_plane(points_cam, valid, distance_m, T_base_cam, seed)
+    sub = (slice(None, None, PLANE_SUBSAMPLE_PX), slice(None, None, PLANE_SUBSAMPLE_PX))
+    return fit_support_under_click(points_cam[sub][valid[sub]], point, distance_m=distance_m, T_base_cam=T_base_cam,
+                                   seed=seed)
 
 
 def concave_creases(depth_m: np.ndarray, valid: np.ndarray, K: np.ndarray, noise_coeff: float,
@@ -191,18 +219,33 @@ def concave_creases(depth_m: np.ndarray, valid: np.ndarray, K: np.ndarray, noise
     return fold < -threshold, threshold
 
 
-def analyze_depth(depth_m: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | None = None) -> DepthGeometry:
-    """All of the above for one depth image with camera matrix K (3x3)."""
+#: ``analyze_depth(plane=FIT_PLANE)``: fit the support plane (rather than take a given one).
+FIT_PLANE = "fit"
+
+
+def analyze_depth(depth_m: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | None = None,
+                  click_uv: tuple[float, float] | None = None, *, noise_coeff: float | None = None,
+                  plane: SupportPlane | None | str = FIT_PLANE, edges: bool = True) -> DepthGeometry:
+    """All of the above for one depth image with camera matrix K (3x3); the support is the plane
+    under the object clicked at ``click_uv`` when given, else the whole image's.
+
+    A crop of a frame already analysed passes that frame's ``noise_coeff`` and ``plane`` (in C, the
+    same for any crop): both are measured best on the whole image. ``edges=False`` skips the depth
+    jumps and creases (all False): a quick look at where the support and what stands on it are."""
     raw = np.asarray(depth_m, dtype=np.float32)
     raw = np.where(np.isfinite(raw) & (raw > 0), raw, 0).astype(np.float32)
-    a = noise_coefficient(raw)
+    a = noise_coefficient(raw) if noise_coeff is None else float(noise_coeff)
     depth = fill_holes(raw, a)
     valid = depth > 0
     Kf = np.asarray(K, dtype=np.float32)
     points = np.where(valid[..., None], cv2.depthTo3d(depth, Kf)[..., :3], 0).astype(np.float32)
-    z_ref = float(np.median(depth[valid])) if valid.any() else 1.0
-    plane_distance = max(PLANE_MIN_DISTANCE_M, PLANE_SIGMAS * a * z_ref * z_ref)
-    plane = image_support_plane(points, valid, plane_distance, T_base_cam)
+    if isinstance(plane, str):
+        if plane != FIT_PLANE:
+            raise ValueError(f"plane must be a SupportPlane, None or FIT_PLANE, got {plane!r}")
+        z_ref = float(np.median(depth[valid])) if valid.any() else 1.0
+        plane_distance = max(PLANE_MIN_DISTANCE_M, PLANE_SIGMAS * a * z_ref * z_ref)
+        plane = (image_support_plane(points, valid, plane_distance, T_base_cam) if click_uv is None
+                 else click_support_plane(points, valid, plane_distance, click_uv, T_base_cam))
     sigma = np.maximum(a * depth * depth, SIGMA_FLOOR_M)
     if plane is not None:
         height = np.where(valid, points @ plane.normal.astype(np.float32) + np.float32(plane.offset_m), 0)
@@ -212,8 +255,11 @@ def analyze_depth(depth_m: np.ndarray, K: np.ndarray, T_base_cam: np.ndarray | N
     else:
         height = np.zeros_like(depth)
         support, above, below = np.zeros_like(valid), valid.copy(), np.zeros_like(valid)
-    jump = depth_jumps(depth, valid, a)
-    concave, crease_threshold = concave_creases(depth, valid, Kf, a, jump, support)
+    if edges:
+        jump = depth_jumps(depth, valid, a)
+        concave, crease_threshold = concave_creases(depth, valid, Kf, a, jump, support)
+    else:
+        jump, concave, crease_threshold = np.zeros_like(valid), np.zeros_like(valid), CREASE_MIN
     return DepthGeometry(depth_m=depth, valid=valid, points_cam=points, noise_coeff=a, plane=plane,
                          height_m=height, support=support, above=above, below=below, jump=jump, concave=concave,
                          crease_threshold=crease_threshold)
