@@ -323,25 +323,27 @@ class ModelFreeSegmenter(Segmenter):
         merged = merge_pieces(grown, lab, frame.color_rgb, geo.depth_m, geometric, geo.jump,
                               background=_SEED_BACKGROUND, rules=cfg.merge)
         pieces = self._instances(merged, pixel_area, background=_SEED_BACKGROUND)
-        structures = self._structures(pieces, geo, k.matrix())
-        labels = np.where(np.isin(pieces, structures), BACKGROUND, pieces).astype(np.int32)
-        if click_uv is not None:
-            labels = np.where(np.isin(labels, _labels_near(labels, click_uv, near_radius_px)), labels, BACKGROUND)
+        # At a click only the pieces near it can be chosen: the others need no checking.
+        candidates = (np.arange(1, int(pieces.max()) + 1) if click_uv is None
+                      else _labels_near(pieces, click_uv, near_radius_px))
+        kept = np.setdiff1d(candidates, self._structures(pieces, geo, k.matrix(), candidates))
+        labels = np.where(np.isin(pieces, kept), pieces, BACKGROUND).astype(np.int32)
         if cfg.grabcut_iterations > 0:
             # Structures taken out stay out: GrabCut keeps them as background like other instances.
             labels = self._refine(frame.color_rgb, labels, keep_out=pieces > 0)
         return Labelling(self._instances(labels, pixel_area, background=BACKGROUND), geo)
 
-    def _structures(self, pieces: np.ndarray, geo: DepthGeometry, K: np.ndarray) -> np.ndarray:
-        """Labels of ``pieces`` (0 background) that are no object: larger than any graspable object,
-        rising from below the support, or not over the support (see ModelFreeConfig)."""
+    def _structures(self, pieces: np.ndarray, geo: DepthGeometry, K: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """The labels among ``candidates`` of ``pieces`` (0 background) that are no object: larger
+        than any graspable object, rising from below the support, or not over the support (see
+        ModelFreeConfig)."""
         cfg = self.config
         n = int(pieces.max()) + 1
-        if n <= 1:
+        if n <= 1 or len(candidates) == 0:
             return np.zeros(0, np.int32)
         smooth_below, perimeter = _boundary_into_below(pieces, geo, n)
         out = []
-        for k in range(1, n):
+        for k in candidates:
             mask = pieces == k
             if not mask.any():
                 continue
@@ -480,9 +482,10 @@ def _boundary_into_below(pieces: np.ndarray, geo: DepthGeometry, n: int) -> tupl
 def _extent_m(geo: DepthGeometry, mask: np.ndarray) -> float:
     """The piece's largest size (m): along the support (its footprint's longer side) or its height
     above it; without a plane, along its principal axes. Robust to a few flying pixels (2-98 %)."""
-    pts = geo.points_cam[mask & geo.valid].astype(np.float64)
+    pts = geo.points_cam[mask & geo.valid]
     if len(pts) < 10:
         return 0.0
+    pts = pts[:: max(len(pts) // 5000, 1)].astype(np.float64)      # 5000 points give the percentiles
     if geo.plane is not None:
         n = geo.plane.normal
         height = float(np.percentile(pts @ n + geo.plane.offset_m, 98))
@@ -491,7 +494,7 @@ def _extent_m(geo: DepthGeometry, mask: np.ndarray) -> float:
     else:
         height = 0.0
         centred = pts - pts.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred[:: max(len(centred) // 5000, 1)], full_matrices=False)
+    _, _, vt = np.linalg.svd(centred, full_matrices=False)
     along = centred @ vt.T
     spans = np.percentile(along, 98, axis=0) - np.percentile(along, 2, axis=0)
     return float(max(height, spans.max()))
