@@ -66,6 +66,9 @@ class PlaneFitParams:
     (the table seen above a larger floor) is the support when it holds at least this share of the
     largest's points; a neighbouring object's top face or a step holds less (a 20 x 10 cm box top
     is under a tenth of the table within 0.35 m)."""
+    parallel_deg: float = 5.0
+    """[choice] ... and when it is parallel to the largest within this: level surfaces (table, bench,
+    floor) are; a plane RANSAC lays across a large curved object or across two surfaces is not."""
 
     def __post_init__(self):
         for name in ("max_points", "ransac_iterations", "tries", "min_points"):
@@ -81,6 +84,8 @@ class PlaneFitParams:
             raise ValueError(f"min_fraction must be in (0, 1], got {self.min_fraction!r}")
         if not 0.0 < self.support_share <= 1.0:
             raise ValueError(f"support_share must be in (0, 1], got {self.support_share!r}")
+        if not 0.0 <= self.parallel_deg <= 90.0:
+            raise ValueError(f"parallel_deg must be in [0, 90], got {self.parallel_deg!r}")
 
 
 @dataclass(frozen=True)
@@ -111,8 +116,8 @@ def fit_support_plane(points: np.ndarray, *, distance_m: float, up: np.ndarray |
     * given ``near_point`` (the clicked object), is fitted to the points within ``near_radius_m``
       of it only, never lies above it (a shelf over the object is no support), and is the plane
       right under it: of the planes found (``params.tries``, largest first), the one with the point
-      least high above it among those holding ``params.support_share`` of the largest's points (the
-      table, not the larger floor beneath it), except a plane through the point itself unless it is
+      least high above it among those holding ``params.support_share`` of the largest's points and
+      parallel to it (the table, not the larger floor beneath it), except a plane through the point itself unless it is
       the largest (that is the clicked object's own top face; the largest through the point is the
       table clicked where nothing stands).
 
@@ -144,8 +149,10 @@ def fit_support_plane(points: np.ndarray, *, distance_m: float, up: np.ndarray |
     largest = candidates[0]
     if abs(height[id(largest)]) <= distance_m:
         return largest                         # the click is on the largest plane: the bare support
-    under = [p for p in candidates if height[id(p)] > distance_m
-             and p.inlier_fraction >= params.support_share * largest.inlier_fraction]
+    cos_parallel = math.cos(math.radians(params.parallel_deg))
+    under = [p for p in candidates if height[id(p)] > distance_m and (p is largest or (
+             p.inlier_fraction >= params.support_share * largest.inlier_fraction
+             and p.normal @ largest.normal >= cos_parallel))]
     return min(under, key=lambda p: height[id(p)])
 
 
@@ -154,6 +161,11 @@ def _shared_normal(planes: list[SupportPlane], cos_tilt: float) -> np.ndarray:
     up direction a scene's horizontal surfaces agree on when no gravity prior is known."""
     weight = [sum(q.inlier_fraction for q in planes if abs(p.normal @ q.normal) >= cos_tilt) for p in planes]
     return planes[int(np.argmax(weight))].normal
+
+
+#: [choice] A plane found is taken out of the search with every point within this many inlier bands
+#: of it: 3 bands hold a Gaussian surface whose noise fills the band at 1 sigma to 3 sigma.
+REMOVAL_BANDS = 3.0
 
 
 def _planes(pts: np.ndarray, distance_m: float, up: np.ndarray | None, params: PlaneFitParams, seed: int,
@@ -180,7 +192,11 @@ def _planes(pts: np.ndarray, distance_m: float, up: np.ndarray | None, params: P
         out.append(SupportPlane(normal, float(offset), fraction))
         if stop_at_first and (up is None or normal @ up >= cos_tilt):
             break
-        cloud = cloud.select_by_index(inliers, invert=True)   # a wall, a box side, a shelf: the next plane
+        # The next plane (a wall, a box side, a shelf) without this one's points: all within a wider
+        # band than RANSAC's, or its noise beyond the band would come back as a parallel sliver.
+        rest = np.asarray(cloud.points)
+        near = np.flatnonzero(np.abs(rest @ normal + offset) <= REMOVAL_BANDS * distance_m)
+        cloud = cloud.select_by_index(near.tolist(), invert=True)
     return out
 
 

@@ -6,10 +6,15 @@ and prints the best grasp per direction category. A recording folder holds ``col
 depth_scale`` = metres per depth unit) and optionally ``poses.json`` (``T_base_cam`` per frame):
 the format of ``services/vision/replay.py``, which reads it.
 
-With poses, grasps are categorized and printed in the base frame, workspace limits applied.
+With poses, grasps are categorized and printed in the base frame, workspace limits applied (an
+identity pose, which tools write when they know none, counts as no pose).
 Without, poses stay in the camera frame and only the main category (top-down, angled-down, side,
 ...) is given, measured from the support plane's normal; sub-categories need the robot's forward
 axis and the workspace limits need the base frame, neither of which such a recording has.
+
+The heights come from the support plane under the clicked object, the plane vision's segmentation
+fits at the same click (``services.core.support.fit_support_under_click``); the table prints the
+object's height over it.
 
 Exit codes: 0 (grasps or "no grasp": an empty list), 2 (bad arguments or recording).
 """
@@ -24,6 +29,7 @@ from typing import Sequence
 from scipy.spatial.transform import Rotation
 
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA
+from services.core.support import up_in_camera
 from services.detect.antipodal import AntipodalDetector, Detection
 from services.detect.detector import DetectInputError
 from services.detect.filtering import CategorizedGrasp, FilterResult, filter_grasps, filter_grasps_without_base
@@ -57,13 +63,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (RecordingError, DetectInputError) as exc:
         print(f"{parser.prog} {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    if frame.T_base_cam is not None:
+    # A placeholder identity pose is no pose: categories then come from the support's normal.
+    has_base = up_in_camera(frame.T_base_cam) is not None
+    if has_base:
         result = filter_grasps(detection.grasps, frame.T_base_cam)
     elif detection.support is not None:
         result = filter_grasps_without_base(detection.grasps, detection.support.normal)
     else:
         result = FilterResult(best=[])
-    report = to_report(detection, result, number, args.at, has_base=frame.T_base_cam is not None)
+    report = to_report(detection, result, number, args.at, has_base=has_base)
     print(json.dumps(report, indent=2) if args.json else format_table(report))
     return 0
 
@@ -105,6 +113,8 @@ def _grasp_dict(g: CategorizedGrasp) -> dict:
 def format_table(report: dict) -> str:
     head = (f"frame {report['frame']}, pixel {tuple(report['selected_px'])}: {report['detected']} grasps detected, "
             f"{len(report['grasps'])} categories (poses in {report['pose_frame']})")
+    if report["object_height_m"] is not None:
+        head += f"; the object stands {report['object_height_m']:.3f} m over the support under the click"
     if not report["grasps"]:
         return f"{head}\nno grasp" + (f" ({report['reason']})" if report["reason"] else "")
     lines = [head, f"{'category':<16} {'score':>6} {'width_m':>8}  position_m"]

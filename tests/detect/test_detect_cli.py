@@ -86,6 +86,7 @@ def test_a_flat_phone_gives_no_grasp_and_a_table_says_so(scenes, capsys):
     assert code == 0 and report["grasps"] == [] and report["reason"] == "thin_object"
     code, out, _ = run(capsys, "grasps", "--replay", str(folder), "--at", f"{u},{v}")
     assert code == 0 and "no grasp (thin_object)" in out
+    assert f"stands {report['object_height_m']:.3f} m over the support under the click" in out
 
 
 @pytest.mark.parametrize("args, message", [
