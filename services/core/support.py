@@ -61,11 +61,13 @@ class PlaneFitParams:
     min_points: int = 100
     """[choice] fewer points than this (after the near restriction) describe no table: RANSAC would
     fit its plane to a few points of noise."""
-    support_share: float = 0.3
+    support_share: float = 0.5
     """[choice] near a point, a plane lower than the largest one but higher than it under the point
-    (the table seen above a larger floor) is the support when it holds at least this share of the
-    largest's points; a neighbouring object's top face or a step holds less (a 20 x 10 cm box top
-    is under a tenth of the table within 0.35 m)."""
+    (the table seen above a larger floor or bench) is the support when it holds at least this share
+    of the largest's points: the table around an object holds a good part of the points near it,
+    while the top of a low neighbour (a plate, a book, a box lying flat) holds less: 0.32 of the
+    table's in the worst view of bench/vision.py's clutter. A lower plane more than twice the
+    table's size within the search radius still wins."""
     parallel_deg: float = 5.0
     """[choice] ... and when it is parallel to the largest within this: level surfaces (table, bench,
     floor) are; a plane RANSAC lays across a large curved object or across two surfaces is not."""
@@ -116,8 +118,8 @@ def fit_support_plane(points: np.ndarray, *, distance_m: float, up: np.ndarray |
     * given ``near_point`` (the clicked object), is fitted to the points within ``near_radius_m``
       of it only, never lies above it (a shelf over the object is no support), and is the plane
       right under it: of the planes found (``params.tries``, largest first), the one with the point
-      least high above it among those holding ``params.support_share`` of the largest's points and
-      parallel to it (the table, not the larger floor beneath it), except a plane through the point itself unless it is
+      least high above it among those holding ``params.support_share`` of the largest's points,
+      parallel to it and apart from it (the table, not the larger floor beneath it), except a plane through the point itself unless it is
       the largest (that is the clicked object's own top face; the largest through the point is the
       table clicked where nothing stands).
 
@@ -152,7 +154,8 @@ def fit_support_plane(points: np.ndarray, *, distance_m: float, up: np.ndarray |
     cos_parallel = math.cos(math.radians(params.parallel_deg))
     under = [p for p in candidates if height[id(p)] > distance_m and (p is largest or (
              p.inlier_fraction >= params.support_share * largest.inlier_fraction
-             and p.normal @ largest.normal >= cos_parallel))]
+             and p.normal @ largest.normal >= cos_parallel
+             and abs(height[id(largest)] - height[id(p)]) > SEPARATE_BANDS * distance_m))]
     return min(under, key=lambda p: height[id(p)])
 
 
@@ -163,9 +166,10 @@ def _shared_normal(planes: list[SupportPlane], cos_tilt: float) -> np.ndarray:
     return planes[int(np.argmax(weight))].normal
 
 
-#: [choice] A plane found is taken out of the search with every point within this many inlier bands
-#: of it: 3 bands hold a Gaussian surface whose noise fills the band at 1 sigma to 3 sigma.
-REMOVAL_BANDS = 3.0
+#: [choice] A plane lower than the largest is another surface only when it lies more than this many
+#: inlier bands from it under the point: the largest's own noise beyond its band comes back from
+#: RANSAC as a parallel sliver within two bands of it.
+SEPARATE_BANDS = 3.0
 
 
 def _planes(pts: np.ndarray, distance_m: float, up: np.ndarray | None, params: PlaneFitParams, seed: int,
@@ -192,11 +196,7 @@ def _planes(pts: np.ndarray, distance_m: float, up: np.ndarray | None, params: P
         out.append(SupportPlane(normal, float(offset), fraction))
         if stop_at_first and (up is None or normal @ up >= cos_tilt):
             break
-        # The next plane (a wall, a box side, a shelf) without this one's points: all within a wider
-        # band than RANSAC's, or its noise beyond the band would come back as a parallel sliver.
-        rest = np.asarray(cloud.points)
-        near = np.flatnonzero(np.abs(rest @ normal + offset) <= REMOVAL_BANDS * distance_m)
-        cloud = cloud.select_by_index(near.tolist(), invert=True)
+        cloud = cloud.select_by_index(inliers, invert=True)   # a wall, a box side, a shelf: the next plane
     return out
 
 
