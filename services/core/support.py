@@ -204,8 +204,10 @@ def _planes(pts: np.ndarray, distance_m: float, up: np.ndarray | None, params: P
 #: (one setting, so the mask and the object's height rest on the same plane). [choice] 4 planes
 #: (table, floor beside it, a wall or a robot's base, a shelf); 200 iterations find a plane holding a
 #: fifth of the points with probability 0.8 each, enough near a click where the table holds more;
-#: 30 deg of tilt from base +z, for a steep or badly calibrated real view (vision's whole-frame fit's).
-CLICK_PLANE_FIT = PlaneFitParams(max_points=20_000, ransac_iterations=200, tries=4, max_tilt_deg=30.0)
+#: 30 deg of tilt from base +z, for a steep or badly calibrated real view (vision's whole-frame fit's);
+#: 6000 points (4 planes cost 4 RANSACs: 20,000 points took 25 ms each here, and a plane holding a
+#: tenth of 6000 is still 600 points).
+CLICK_PLANE_FIT = PlaneFitParams(max_points=6_000, ransac_iterations=200, tries=4, max_tilt_deg=30.0)
 #: [choice] Only points within this of the click's 3-D point are searched: the largest graspable
 #: object (``MAX_OBJECT_EXTENT_M`` below) and a rim of table around it.
 CLICK_SUPPORT_RADIUS_M = 0.45
