@@ -119,9 +119,9 @@ def fit_support_plane(points: np.ndarray, *, distance_m: float, up: np.ndarray |
       of it only, never lies above it (a shelf over the object is no support), and is the plane
       right under it: of the planes found (``params.tries``, largest first), the one with the point
       least high above it among those holding ``params.support_share`` of the largest's points,
-      parallel to it and apart from it (the table, not the larger floor beneath it), except a plane through the point itself unless it is
-      the largest (that is the clicked object's own top face; the largest through the point is the
-      table clicked where nothing stands).
+      parallel to it and apart from it (the table, not the larger floor beneath it), except a plane
+      through the point itself unless it is the largest (that is the clicked object's own top face;
+      the largest through the point is the table clicked where nothing stands).
 
     None if no such plane holds ``params.min_fraction`` of the points searched."""
     if not (np.isfinite(distance_m) and distance_m > 0):

@@ -6,7 +6,8 @@ this detector keeps the same input, mask and output, and replaces the network by
 
 1. Support plane. RANSAC (open3d) on the frame's cloud near the click, the plane right under the
    clicked object (``services.core.support.fit_support_under_click``, the fit vision's segmentation
-   makes at the same click); heights are measured from it and the gripper is kept ``table_clearance_m`` above it analytically.
+   makes at the same click); heights are measured from it and the gripper is kept
+   ``table_clearance_m`` above it analytically.
 2. Completion. A single view sees only the camera side of an object; the hidden contact faces a
    parallel-jaw grasp needs are inferred with the tabletop assumption that everything above the
    support is solid down to it: a height map (max height per cell) whose columns become surface

@@ -3,7 +3,6 @@ segmentation fits at the same click (services.core.support.fit_support_under_cli
 a larger floor, a lower bench, a robot-like base and a shelf around a small table."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 
 from services.core.support import up_in_camera

@@ -1,6 +1,7 @@
 """A ray-cast RGB-D frame of what real frames show and our renders do not: a small table with a box
-on it, the larger floor beneath, a lower bench behind the table, a robot-like base rising from the floor beside the table (at the
-image border), a shelf higher than the table and a frame profile passing overhead.
+on it, the larger floor beneath, a lower bench behind the table, a robot-like base rising from the
+floor beside the table (at the image border), a shelf higher than the table and a frame profile
+passing overhead.
 
 Everything is an axis-aligned box in the base frame B (z up); the frame is rendered at any size
 with the same camera, so the same scene serves 320x240, 640x480 and 1280x720 tests.
@@ -40,7 +41,7 @@ FX_640_PX = 615.0
 @dataclass(frozen=True)
 class StructureFrame:
     frame: RGBD
-    T_base_cam: np.ndarray         # the camera's pose, also when ``frame`` carries none           # (H, W) int: index into BODY_NAMES of what each pixel sees
+    T_base_cam: np.ndarray         # the camera's pose, also when ``frame`` carries none
     body_ids: np.ndarray           # (H, W) int: index into BODY_NAMES of what each pixel sees
     box_top_uv: tuple[int, int]    # the pixel of the box top's centre
 

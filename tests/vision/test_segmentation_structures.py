@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from services.core.support import up_in_camera
-from services.sim.evaluation import iou
+from services.sim.evaluation import click_points, iou
 from services.vision.segmentation import make_segmenter
 from services.vision.segmentation import geometry as g
 from services.vision.selection import select_at_pixel
+from tests.vision import segmentation_scenes as scenes
 from tests.vision.structure_scene import BODIES, TABLE_TOP_Z_M, structure_frame
 
 STRUCTURES = ("floor", "table", "bench", "robot_base", "shelf", "profile")
@@ -89,14 +90,18 @@ def test_any_frame_size_gives_full_size_masks(segmenter, size):
 
 
 def test_the_same_frame_and_click_give_the_same_mask(segmenter):
-    s = structure_frame(1280, 720)
-    first = segmenter.segment_at(s.frame, s.box_top_uv)
-    cv2.setRNGSeed(12345)                       # whatever ran before: OpenCV's global RNG elsewhere
-    np.random.seed(7)
-    again = segmenter.segment_at(s.frame, s.box_top_uv)
-    assert len(first) == len(again)
-    for a, b in zip(first, again):
-        assert np.array_equal(a.mask, b.mask) and a.class_name == b.class_name and a.confidence == b.confidence
+    # Simulated clutter (textured objects touching): without GrabCut's seeding, 4 of these 5 clicks
+    # gave another mask when OpenCV's global RNG had been drawn from in between (measured).
+    view = scenes.clutter_views()[0]
+    frame = view.frames[0]
+    for pixel in click_points(view.instance_ids[0]).values():
+        cv2.setRNGSeed(1)                       # whatever ran before: OpenCV's global RNG elsewhere
+        first = segmenter.segment_at(frame, pixel)
+        cv2.setRNGSeed(12345)
+        again = segmenter.segment_at(frame, pixel)
+        assert len(first) == len(again)
+        for a, b in zip(first, again):
+            assert np.array_equal(a.mask, b.mask) and a.class_name == b.class_name and a.confidence == b.confidence
 
 
 def test_a_placeholder_identity_pose_is_no_gravity_prior():

@@ -23,8 +23,9 @@
 
 Any frame size: frames wider than ``working_width_px`` are processed at that width (intrinsics
 scaled) and the masks returned at full size. ``segment_at`` (a user's click) fits the support under
-the clicked object (``services.core.support.fit_support_under_click``, as the detector does) and
-refines and names only the instances near the click. The same frame gives the same masks every
+the clicked object (``services.core.support.fit_support_under_click``, as the detector does),
+segments only the window holding what stands above it connected to the click, and refines and
+names only the instances near the click. The same frame gives the same masks every
 time: RANSAC and GrabCut are seeded per call.
 
 Measured on simulated clutter (``bench/vision.py``): mean IoU of clicked objects about 0.95 where
