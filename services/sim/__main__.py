@@ -5,7 +5,7 @@
     python -m services.sim objects
     python -m services.sim capture --objects mug,banana --seed 1 [--frames N] --out DIR [--overwrite]
     python -m services.sim export-models DIR [--objects mug,banana|all] [--seed S]
-    python -m services.sim generate --out DIR --scenes N --seed S [--size WxH] [--overwrite]
+    python -m services.sim generate --out DIR --scenes N --seed S [--size WxH] [--workers N] [--overwrite]
 
 A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
 with the base frame) so that a ``--grasp`` given in the base frame is easy to aim. ``export-models``
@@ -18,6 +18,7 @@ segmenters (``services/sim/randomized.py``).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from dataclasses import asdict
@@ -146,10 +147,12 @@ def cmd_generate(args: argparse.Namespace) -> int:
         raise CommandError(f"--scenes must be >= 1, got {args.scenes}")
     if args.seed < 0:
         raise CommandError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers < 1:
+        raise CommandError(f"--workers must be >= 1, got {args.workers}")
     w, h = args.size
     try:
         doc = generate(Path(args.out), args.scenes, args.seed, w, h, overwrite=args.overwrite,
-                       progress=lambda line: print(line, flush=True))
+                       progress=functools.partial(print, flush=True), workers=args.workers)
     except FileExistsError as exc:
         raise CommandError(str(exc)) from None
     print(f"-> {args.out}: {doc['count']} scenes {w}x{h}, seed {doc['seed']}, "
@@ -208,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, required=True, help="data set seed (scene i depends on seed and i only)")
     p.add_argument("--size", type=_size, default=(640, 480), help="image size WxH (default 640x480)")
     p.add_argument("--overwrite", action="store_true", help="replace a data set already in --out")
+    p.add_argument("--workers", type=int, default=1, help="processes writing scenes side by side (default 1; "
+                   "the set is the same for any number)")
     p.set_defaults(func=cmd_generate)
     return parser
 

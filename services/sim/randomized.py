@@ -26,9 +26,11 @@ Frames: B has z up with the table top at z = 0; C is the optical frame (z forwar
 """
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import logging
 import math
+import multiprocessing
 import time
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
@@ -1003,9 +1005,25 @@ def manifest(seed: int, count: int, width: int, height: int, ranges: SceneRanges
             "objects": sorted(LIBRARY) + [s.name for s, _ in ycb_objects()]}
 
 
+def _write_scenes(out: Path, seed: int, indices: list[int], width: int, height: int, ranges: SceneRanges,
+                  progress=None, total: int = 0) -> list[float]:
+    """Write the scenes ``indices`` of a set; seconds per scene (one worker process runs one call)."""
+    times: list[float] = []
+    with SceneGenerator(width, height, ranges) as gen:
+        for n, i in enumerate(indices, 1):
+            t0 = time.perf_counter()
+            gen.scene(seed, i).save(out / SCENE_FILE.format(i))
+            times.append(time.perf_counter() - t0)
+            if progress and (n == len(indices) or n % max(1, min(50, len(indices) // 10 or 1)) == 0):
+                progress(f"{n}/{len(indices)} scenes of this worker ({total} in all), {np.mean(times):.3f} s per "
+                         f"scene (last {times[-1]:.3f} s)")
+    return times
+
+
 def generate(out: Path, scenes: int, seed: int, width: int, height: int, *, overwrite: bool = False,
-             ranges: SceneRanges = SceneRanges(), progress=print) -> dict:
-    """Write ``scenes`` scenes and then the manifest (last, so that a reader seeing it sees a whole set)."""
+             ranges: SceneRanges = SceneRanges(), progress=print, workers: int = 1) -> dict:
+    """Write ``scenes`` scenes and then the manifest (last, so that a reader seeing it sees a whole set).
+    ``workers`` processes share the scenes (scene i is the same whichever writes it)."""
     out = Path(out)
     if scenes < 1:
         raise ValueError(f"--scenes must be >= 1, got {scenes}")
@@ -1018,14 +1036,18 @@ def generate(out: Path, scenes: int, seed: int, width: int, height: int, *, over
         for f in out.glob("scene_*.npz"):
             f.unlink()
     out.mkdir(parents=True, exist_ok=True)
-    times = []
-    with SceneGenerator(width, height, ranges) as gen:
-        for i in range(scenes):
-            t0 = time.perf_counter()
-            gen.scene(seed, i).save(out / SCENE_FILE.format(i))
-            times.append(time.perf_counter() - t0)
-            if progress and (i + 1 == scenes or (i + 1) % max(1, min(50, scenes // 10 or 1)) == 0):
-                progress(f"{i + 1}/{scenes} scenes, {np.mean(times):.3f} s per scene (last {times[-1]:.3f} s)")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    workers = min(workers, scenes)
+    if workers == 1:
+        times = _write_scenes(out, seed, list(range(scenes)), width, height, ranges, progress, scenes)
+    else:
+        # Separate processes (spawned: a fresh MuJoCo and GL context each), scenes dealt round-robin.
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+            jobs = [pool.submit(_write_scenes, out, seed, list(range(w, scenes, workers)), width, height, ranges,
+                                progress if w == 0 else None, scenes) for w in range(workers)]
+            times = [t for job in jobs for t in job.result()]
     doc = manifest(seed, scenes, width, height, ranges)
     doc["seconds_per_scene"] = round(float(np.mean(times)), 4)
     tmp = out / (MANIFEST_FILE + ".tmp")

@@ -248,3 +248,16 @@ def test_cli_writes_the_contract_and_refuses_bad_arguments(tmp_path, capsys):
     assert main(["generate", "--out", str(out), "--scenes", "1", "--seed", "5", "--size", "64x48",
                  "--overwrite"]) == 0
     assert not (out / "scene_000001.npz").exists()     # the old set is gone, not mixed in
+    assert main(["generate", "--out", str(out), "--scenes", "1", "--seed", "5", "--workers", "0"]) == 2
+
+
+def test_workers_write_the_same_set(tmp_path):
+    """Two processes writing a set share its scenes and write exactly what one writes."""
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert main(["generate", "--out", str(one), "--scenes", "3", "--seed", "2", "--size", "64x48"]) == 0
+    assert main(["generate", "--out", str(two), "--scenes", "3", "--seed", "2", "--size", "64x48",
+                 "--workers", "2"]) == 0
+    for i in range(3):
+        with np.load(one / f"scene_{i:06d}.npz") as a, np.load(two / f"scene_{i:06d}.npz") as b:
+            assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert json.loads((two / MANIFEST_FILE).read_text())["count"] == 3
