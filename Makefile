@@ -5,6 +5,8 @@
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
 #   make up/down   both machines' supervisors on this one (loopback, two routers)
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
+#   make train     generate training and held-back scenes (run/), train the learned segmenter,
+#                  write services/vision/segmentation/weights/learned.pt and its model card
 
 PYTHON_BIN ?= $(shell command -v python3.11 || command -v python3)
 VENV       := .venv
@@ -12,7 +14,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean
+.PHONY: setup test demo schemas supervisord bench up down clean train
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -42,6 +44,25 @@ bench: setup
 
 bench-%: setup
 	$(PY) -m bench $*
+
+# The learned segmenter (issue 12): scenes from the domain-randomized generator, seed 0 for training
+# and seed 1 held back for the numbers in the model card; a fixed training seed and time budget.
+TRAIN_DATA      := run/train-data
+HELDBACK_DATA   := run/heldback-data
+TRAIN_SCENES    ?= 2000
+HELDBACK_SCENES ?= 200
+TRAIN_MINUTES   ?= 40
+WEIGHTS         := services/vision/segmentation/weights/learned.pt
+
+$(TRAIN_DATA)/manifest.json: | setup
+	$(PY) -m services.sim generate --out $(TRAIN_DATA) --scenes $(TRAIN_SCENES) --seed 0 --overwrite
+
+$(HELDBACK_DATA)/manifest.json: | setup
+	$(PY) -m services.sim generate --out $(HELDBACK_DATA) --scenes $(HELDBACK_SCENES) --seed 1 --overwrite
+
+train: setup $(TRAIN_DATA)/manifest.json $(HELDBACK_DATA)/manifest.json
+	$(PY) -m services.vision.segmentation.train --data $(TRAIN_DATA) --heldback $(HELDBACK_DATA) \
+		--out $(WEIGHTS) --minutes $(TRAIN_MINUTES) --seed 0
 
 up: setup
 	bash deploy/supervise.sh gpu-box up --loopback

@@ -37,8 +37,8 @@ from services.vision.replay import RecordingError, Replay
 from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, Segmenter, make_segmenter
 from services.vision.segmentation.scoring import (LABELS_DIR, MIN_CLICKABLE_PX, LabelsError, clicked_ious,
                                                   labels_path, read_labels)
-from services.vision.selection import (DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, VOTING_FRAMES, filter_graspable,
-                                       select_and_vote)
+from services.vision.segmentation.base import WeightsError
+from services.vision.selection import USER_POINT_RADIUS_PX, VOTING_FRAMES, filter_graspable, select_and_vote
 from services.common.config import int_pixel_arg
 
 PROG = "python -m services.vision"
@@ -77,8 +77,8 @@ def _add_recording_arguments(p: argparse.ArgumentParser, frame_help: str) -> Non
     p.add_argument("--frame", type=int, default=None, metavar="N", help=frame_help)
     p.add_argument("--radius-px", type=_radius, default=USER_POINT_RADIUS_PX, metavar="R",
                    help=f"user-point radius in pixels (default {USER_POINT_RADIUS_PX:g}, sec. 4.2)")
-    p.add_argument("--graspable", default=",".join(DEFAULT_GRASPABLE), metavar="A,B,...",
-                   help="graspable class names (default: every class of the model-free backend)")
+    p.add_argument("--graspable", default=None, metavar="A,B,...",
+                   help="graspable class names (default: every class of the chosen backend)")
     p.add_argument("--backend", default=DEFAULT_BACKEND, choices=sorted(BACKENDS), help="segmentation backend")
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
 
@@ -89,11 +89,19 @@ def _first_frame(replay: Replay, args: argparse.Namespace) -> int:
 
 
 def _segmenter(args: argparse.Namespace) -> tuple[Segmenter, list[str]]:
-    """The ``--backend`` segmenter and the ``--graspable`` list, checked against its classes."""
-    graspable = [name.strip() for name in args.graspable.split(",") if name.strip()]
-    if not graspable:
-        raise _UsageError("--graspable names no class")
-    segmenter = make_segmenter(args.backend)
+    """The ``--backend`` segmenter and the ``--graspable`` list (by default every class of the
+    backend), checked against its classes."""
+    graspable = None
+    if args.graspable is not None:
+        graspable = [name.strip() for name in args.graspable.split(",") if name.strip()]
+        if not graspable:
+            raise _UsageError("--graspable names no class")
+    try:
+        segmenter = make_segmenter(args.backend)
+    except WeightsError as exc:
+        raise _UsageError(f"--backend {args.backend}: {exc}") from None
+    if graspable is None:
+        return segmenter, list(segmenter.classes)
     unknown = sorted(set(graspable) - set(segmenter.classes))
     if unknown:
         raise _UsageError(f"--graspable: {', '.join(unknown)} not among the {args.backend} backend's classes "

@@ -33,7 +33,7 @@ from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
 from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
 from services.vision.segmentation.model_free import ModelFreeConfig
-from services.vision.selection import DEFAULT_GRASPABLE, USER_POINT_RADIUS_PX, select_and_vote
+from services.vision.selection import USER_POINT_RADIUS_PX, select_and_vote
 
 #: The object frame's name in the poses ``vision/locate`` returns.
 FRAME_OBJECT = "object"
@@ -77,14 +77,18 @@ def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = N
 
 
 class VisionConfig(ServiceConfig):
-    graspable: list[str] = Field(default_factory=lambda: list(DEFAULT_GRASPABLE))
-    """Class names the user may pick (the graspable-object list of sec. 4.2)."""
+    graspable: list[str] | None = None
+    """Class names the user may pick (the graspable-object list of sec. 4.2); None: every class of
+    the chosen backend (``segmenter``)."""
     user_point_radius_px: float = Field(USER_POINT_RADIUS_PX, gt=0, le=500)
     """The closest graspable instance within this many pixels of the user's pixel is selected (sec. 4.2)."""
     segmenter: str = DEFAULT_BACKEND
     """The segmentation backend (services/vision/segmentation: ``BACKENDS``)."""
     model_free: ModelFreeConfig = Field(default_factory=ModelFreeConfig)
     """Thresholds of the ``model_free`` backend (services/vision/segmentation/model_free.py)."""
+    learned_weights: Path | None = None
+    """The ``learned`` backend's weights file; None: the ones shipped in
+    services/vision/segmentation/weights/ (``make train`` writes them)."""
     locate: AcceptLimits = Field(default_factory=AcceptLimits)
     """When a known object's located pose is suggested as accepted (services/vision/known/pose.py)."""
     fusion: FusionParams = Field(default_factory=FusionParams)
@@ -106,8 +110,12 @@ class VisionConfig(ServiceConfig):
         return value
 
     def make_segmenter(self):
-        """The configured backend; the model-free one with its thresholds."""
-        return make_segmenter(self.segmenter, **({"config": self.model_free} if self.segmenter == "model_free" else {}))
+        """The configured backend; the model-free one with its thresholds, the learned one with its weights."""
+        if self.segmenter == "model_free":
+            return make_segmenter(self.segmenter, config=self.model_free)
+        if self.segmenter == "learned" and self.learned_weights is not None:
+            return make_segmenter(self.segmenter, weights=self.learned_weights)
+        return make_segmenter(self.segmenter)
 
 
 class Vision:
@@ -115,6 +123,7 @@ class Vision:
         self.service = service
         self.config = config
         self.segmenter = config.make_segmenter()
+        self.graspable = list(config.graspable) if config.graspable is not None else list(self.segmenter.classes)
         self.objects = ObjectDatabase(config.object_db, accept=config.locate)
         self.frames = FrameSource(FrameRing(config.frame_ring), fetch_over(service, camera_of, config.capture_timeout_s))
         self.views = ViewCache()
@@ -142,7 +151,7 @@ class Vision:
         frames = [RGBD.from_message(f) for f in messages]
         check_pixel(frames[0], request.pixel_uv)
         u, v = request.pixel_uv
-        graspable = request.graspable if request.graspable is not None else self.config.graspable
+        graspable = request.graspable if request.graspable is not None else self.graspable
         result = select_and_vote([self.segmenter.segment_at(f, (u, v)) for f in frames], (u, v), graspable,
                                  self.config.user_point_radius_px)
         frame_id = messages[result.frame_index].frame_id if result.frame_index is not None else None

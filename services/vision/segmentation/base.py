@@ -61,6 +61,11 @@ def bbox_of(mask: np.ndarray) -> tuple[int, int, int, int]:
     return int(cols[0]), int(rows[0]), int(cols[-1]) + 1, int(rows[-1]) + 1
 
 
+class WeightsError(RuntimeError):
+    """A learned backend's weights file is missing, unreadable, or does not fit its network (here, so
+    that callers can catch it without importing the backend's packages)."""
+
+
 class Segmenter(abc.ABC):
     """A segmentation backend: one frame in, the instances it sees out.
 
@@ -89,6 +94,7 @@ class Segmenter(abc.ABC):
 #: learned backend's packages (torch weights, CUDA) still runs the model-free default.
 BACKENDS: dict[str, str] = {
     "model_free": "services.vision.segmentation.model_free:ModelFreeSegmenter",
+    "learned": "services.vision.segmentation.learned:LearnedSegmenter",
 }
 DEFAULT_BACKEND = "model_free"
 
