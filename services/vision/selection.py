@@ -34,9 +34,10 @@ UNKNOWN = "unknown"
 #: table 0.4 m from the D435 (615 px focal length), or a fingertip's miss on a 10-inch touch screen
 #: showing the 640x480 image full width; a click farther from every object selects nothing.
 USER_POINT_RADIUS_PX = 25.0
-#: The default graspable-object list: every class of the model-free backend (it reports the support
-#: as background, never as an instance, so it has no "dining table" to remove). A learned backend's
-#: list names its own classes; the list is configurable wherever it is used.
+#: The graspable-object list these functions default to: every class of the model-free backend (it
+#: reports the support as background, never as an instance, so it has no "dining table" to remove).
+#: The CLI and the vision service default to the chosen backend's own classes (``Segmenter.classes``)
+#: instead; the list is configurable wherever it is used.
 DEFAULT_GRASPABLE = ("flat", "box", "cylinder", "cup", "bowl", "ring", "ball", "elongated", "curved", "object")
 
 __all__ = ["BASE_VOTES", "DEFAULT_GRASPABLE", "UNKNOWN", "USER_POINT_RADIUS_PX", "VOTING_FRAMES", "Vote",

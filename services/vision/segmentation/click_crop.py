@@ -31,12 +31,13 @@ INPUT_CHANNELS = 9
 class CropParams:
     """How a click becomes the network's input."""
 
-    width_m: float = 0.32
-    """[choice] Physical width of the crop at the click's depth: most household objects (up to a
-    0.22 m box) clicked at their centre fit; clicked at one end, or larger, the mask touches the
-    border and the backend widens the crop (``LearnedConfig.widen_factor``)."""
+    width_m: float = 0.24
+    """[choice] Physical width of the crop at the click's depth: a mug (0.1 m) is a third of it and
+    33 crop pixels across, so its boundary is resolved; a larger object (a 0.21 m box, a drill)
+    reaches the border and the backend widens the crop (``LearnedConfig.widen_factor``). With
+    0.32 m, objects in the generated scenes covered a median 3 % of the crop (14 pixels across)."""
     size_px: int = 80
-    """[choice] Side of the resampled crop: 4 mm a pixel at 0.32 m, a 16 mm marker is 4 pixels
+    """[choice] Side of the resampled crop: 3 mm a pixel at 0.24 m, a 16 mm marker is 5 pixels
     wide; 96 would cost 1.45x the training time, which on 2 busy CPU cores buys fewer samples."""
     depth_scale_m: float = 0.10
     """[choice] Relative depth is given in units of 10 cm (household objects are 2 to 25 cm tall)."""

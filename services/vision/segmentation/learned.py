@@ -20,7 +20,7 @@ No camera pose is needed (a real recording has none). CUDA when available, CPU o
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -47,15 +47,17 @@ class LearnedConfig:
 
     weights: Path = DEFAULT_WEIGHTS
     """The weights file (``python -m services.vision.segmentation.train --out``)."""
-    min_confidence: float = 0.5
+    min_confidence: float = 0.4
     """[choice] The network's predicted IoU below which a click finds nothing (trained to be 0 on the
-    support and background): a mask predicted to overlap its object by less than half is no answer."""
+    support and background). On the held-back generated scenes (model card, ``sweep``): 0.4 leaves
+    95 % of clicks on the support or background empty and finds 95 % of the objects; 0.5 leaves
+    97 % empty but finds 92 %; 0.3 leaves 92 % empty."""
     mask_threshold: float = 0.5
     """[choice] Probability above which a pixel is on the object."""
     widen_factor: float = 1.6
     """[choice] (issue 12) A mask touching the crop's border is re-segmented in a crop this much wider ..."""
     max_widen: int = 2
-    """... at most this many times (0.32 m -> 0.51 m -> 0.82 m)."""
+    """... at most this many times (0.24 m -> 0.38 m -> 0.61 m)."""
     border_px: int = 1
     """A mask within this many crop pixels of the border touches it."""
     grid_cells: tuple[int, int] = (10, 8)
@@ -141,12 +143,13 @@ class _Answer:
 
 
 class LearnedSegmenter(Segmenter):
+    """The ``learned`` backend: ``LearnedSegmenter(LearnedConfig(...))`` or keyword settings
+    (``LearnedSegmenter(weights=path)``), as ``make_segmenter("learned", ...)`` passes them."""
+
     name = "learned"
 
     def __init__(self, config: LearnedConfig | None = None, **overrides) -> None:
-        config = config or LearnedConfig()
-        if overrides:
-            config = LearnedConfig(**{**config.__dict__, **overrides})
+        config = replace(config or LearnedConfig(), **overrides)
         self.config = config
         want = config.device or ("cuda" if torch.cuda.is_available() else "cpu")
         if want == "cuda" and not torch.cuda.is_available():

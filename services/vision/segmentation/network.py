@@ -4,8 +4,9 @@ In: the (B, INPUT_CHANNELS, S, S) crops of ``click_crop.network_input``. Out (:c
 the clicked object's mask logits in the crop, class logits, and the predicted IoU of the mask with
 the true one (logit): the network's own confidence, near 0 for a click on the table or background.
 
-The class and IoU heads read the decoder's features pooled inside the predicted mask (so they
-describe the clicked object, not its neighbours) beside the bottleneck's global average.
+The class and IoU heads read the deep features (bottleneck, S/8, S/4) pooled inside the predicted
+mask, so they describe the clicked object, not its neighbours, beside the bottleneck's global
+average (the context).
 """
 from __future__ import annotations
 
@@ -68,7 +69,7 @@ class ClickSegNet(nn.Module):
         self.up = nn.ModuleList([nn.ConvTranspose2d(w[i], w[i - 1], 2, stride=2) for i in range(4, 0, -1)])
         self.dec = nn.ModuleList([_block(2 * w[i - 1], w[i - 1]) for i in range(4, 0, -1)])
         self.mask_head = nn.Conv2d(w[0], 1, 1)
-        pooled = w[4] + w[1] + w[0]
+        pooled = 2 * w[4] + w[3] + w[2]
         self.head = nn.Sequential(nn.Linear(pooled, shape.head_hidden), nn.ReLU(inplace=True))
         self.class_head = nn.Linear(shape.head_hidden, shape.n_classes)
         self.iou_head = nn.Linear(shape.head_hidden, 1)
@@ -90,7 +91,8 @@ class ClickSegNet(nn.Module):
             wgt = weight if f.shape[-1] == weight.shape[-1] else F.adaptive_avg_pool2d(weight, f.shape[-2:])
             return (f * wgt).sum(dim=(2, 3)) / (wgt.sum(dim=(2, 3)) + 1.0)
 
-        h = self.head(torch.cat([bottleneck.mean(dim=(2, 3)), inside(feats[1]), inside(feats[0])], dim=1))
+        h = self.head(torch.cat([bottleneck.mean(dim=(2, 3)), inside(bottleneck), inside(feats[3]), inside(feats[2])],
+                                dim=1))
         return Prediction(mask_logits, self.class_head(h), self.iou_head(h)[:, 0])
 
 

@@ -40,6 +40,7 @@ from schemas.sensing import Intrinsics
 from services.core.frames import RGBD
 from services.vision.segmentation.click_crop import (CropParams, click_depth, crop_window, cut_crop,
                                                      network_input)
+from services.vision.segmentation.base import WeightsError
 from services.vision.segmentation.learned import LearnedConfig, LearnedSegmenter, save_weights
 from services.vision.segmentation.network import ClickSegNet, NetworkShape, count_parameters
 from services.vision.segmentation.scoring import MIN_CLICKABLE_PX, click_points, iou
@@ -77,7 +78,7 @@ class TrainParams:
     """[choice] Share of object clicks anywhere on the object (edges included); the others lie in its
     inner part (at least 40 % of its largest inner distance from the boundary)."""
     min_object_crop_px: int = 12
-    """[choice] An object covering fewer crop pixels than this (2 cm^2 at 0.32 m) is not clicked."""
+    """[choice] An object covering fewer crop pixels than this (1 cm^2 at 0.24 m) is not clicked."""
     wide_crop_shares: tuple[float, float] = (0.2, 0.12)
     """[choice] Shares of crops 1.6x and 2.56x wider (the backend's widened retries on large objects)."""
     crop_scale_jitter: float = 0.2
@@ -207,14 +208,15 @@ def _augment_colour(color: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         rgb[:] = rgb.mean(axis=2, keepdims=True)                # grey
     if rng.random() < 0.3:
         rgb = cv2.GaussianBlur(rgb, (0, 0), rng.uniform(0.4, 1.3))
-    rgb += rng.normal(0, rng.uniform(0, 8), rgb.shape)
+    rgb += rng.normal(0, rng.uniform(0, 5), rgb.shape)
     return np.clip(rgb, 0, 255).astype(np.uint8)
 
 
 def _augment_depth(depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     depth = depth.copy()
     valid = depth > 0
-    depth[valid] += rng.normal(0, rng.uniform(0, 0.004), int(valid.sum())) * (depth[valid] / 0.5) ** 2
+    if rng.random() < 0.5:                                      # more noise than the sensor model's
+        depth[valid] += rng.normal(0, rng.uniform(0, 0.0015), int(valid.sum())) * (depth[valid] / 0.5) ** 2
     s = depth.shape[0]
     if rng.random() < 0.5:                                      # holes: blobs anywhere
         for _ in range(int(rng.integers(1, 5))):
@@ -342,13 +344,20 @@ def learning_rate(progress: float, params: TrainParams) -> float:
 # Saving, and scoring through the backend
 
 
-def evaluate(segmenter, files: Sequence[Path], min_px: int = MIN_CLICKABLE_PX,
-             background_clicks: int = 2, seed: int = 1) -> dict:
-    """Click every object of at least ``min_px`` pixels (its interior point) and a few support and
-    background pixels of each scene, through ``segmenter.segment_at``."""
+#: Confidence thresholds the held-back scoring reports side by side (``LearnedConfig.min_confidence``).
+THRESHOLD_SWEEP = (0.0, 0.2, 0.3, 0.4, 0.5, 0.6)
+
+
+def evaluate(weights: Path, files: Sequence[Path], min_px: int = MIN_CLICKABLE_PX, background_clicks: int = 2,
+             seed: int = 1, threads: int = TRAIN_THREADS) -> dict:
+    """Score the weights through the backend (``LearnedSegmenter.segment_at``) on held-back scenes:
+    click every object of at least ``min_px`` pixels at its interior point, and a few support and
+    background pixels of each scene. The backend runs with no confidence threshold, and the results
+    are reported at each of THRESHOLD_SWEEP (the one shipped, ``LearnedConfig.min_confidence``, first)."""
+    shipped = LearnedConfig().min_confidence
+    segmenter = LearnedSegmenter(LearnedConfig(weights=weights, threads=threads, min_confidence=0.0))
     rng = np.random.default_rng(seed)
-    ious, correct, n_named, empty_ok, n_bg, seconds = [], 0, 0, 0, 0, 0.0
-    per_class: dict[str, list[float]] = {}
+    objects, background, seconds = [], [], 0.0   # (predicted IoU, IoU, class right, class), predicted IoU
     for path in files:
         scene = load_scene(path)
         frame = scene_frame(scene)
@@ -358,23 +367,41 @@ def evaluate(segmenter, files: Sequence[Path], min_px: int = MIN_CLICKABLE_PX,
             start = time.perf_counter()
             found = segmenter.segment_at(frame, uv)
             seconds += time.perf_counter() - start
-            score = iou(found[0].mask, ids == k) if found else 0.0
-            ious.append(score)
-            per_class.setdefault(names[k - 1], []).append(score)
             if found:
-                n_named += 1
-                correct += found[0].class_name == names[k - 1]
+                inst = found[0]
+                objects.append((_predicted_iou(inst), iou(inst.mask, ids == k), inst.class_name == names[k - 1],
+                                names[k - 1]))
+            else:
+                objects.append((0.0, 0.0, False, names[k - 1]))
         for click in draw_clicks(scene, TrainParams(object_clicks=1, background_clicks=background_clicks), rng):
             if click.object_id == 0:
-                n_bg += 1
-                empty_ok += not segmenter.segment_at(frame, click.pixel_uv)
-    return {"scenes": len(files), "clicks": len(ious), "mean_iou": float(np.mean(ious)) if ious else 0.0,
-            "median_iou": float(np.median(ious)) if ious else 0.0,
-            "share_iou_above_0.8": float(np.mean(np.array(ious) > 0.8)) if ious else 0.0,
-            "found_share": n_named / max(len(ious), 1), "class_accuracy": correct / max(n_named, 1),
-            "background_clicks": n_bg, "background_empty_share": empty_ok / max(n_bg, 1),
-            "seconds_per_click": seconds / max(len(ious), 1),
-            "mean_iou_by_class": {c: round(float(np.mean(v)), 4) for c, v in sorted(per_class.items())}}
+                found = segmenter.segment_at(frame, click.pixel_uv)
+                background.append(_predicted_iou(found[0]) if found else 0.0)
+
+    def at(threshold: float) -> dict:
+        ious = np.array([o[1] if o[0] >= threshold else 0.0 for o in objects])
+        named = [o for o in objects if o[0] >= threshold]
+        by_class: dict[str, list[float]] = {}
+        for o, score in zip(objects, ious):
+            by_class.setdefault(o[3], []).append(float(score))
+        return {"min_confidence": threshold, "mean_iou": round(float(ious.mean()), 4) if len(ious) else 0.0,
+                "median_iou": round(float(np.median(ious)), 4) if len(ious) else 0.0,
+                "share_iou_above_0.8": round(float(np.mean(ious > 0.8)), 4) if len(ious) else 0.0,
+                "found_share": round(len(named) / max(len(objects), 1), 4),
+                "class_accuracy": round(sum(o[2] for o in named) / max(len(named), 1), 4),
+                "background_empty_share": round(float(np.mean([b < threshold for b in background])), 4)
+                if background else 1.0,
+                "mean_iou_by_class": {c: round(float(np.mean(v)), 4) for c, v in sorted(by_class.items())}}
+
+    result = {"scenes": len(files), "clicks": len(objects), "background_clicks": len(background),
+              "seconds_per_click": round(seconds / max(len(objects), 1), 4), **at(shipped)}
+    result["sweep"] = [{k: v for k, v in at(t).items() if k != "mean_iou_by_class"} for t in THRESHOLD_SWEEP]
+    return result
+
+
+def _predicted_iou(inst) -> float:
+    """The network's predicted IoU of an instance (its confidence is class probability x predicted IoU)."""
+    return inst.confidence / max(inst.class_scores[inst.class_name], 1e-9)
 
 
 def _manifest(folder: Path) -> dict:
@@ -449,35 +476,56 @@ def train(data: Sequence[Path], out: Path, heldback: Path | None = None, minutes
             "device": str(device), "train_seconds": round(train_s, 1), "steps": step, "samples": seen,
             "final_loss": {k: round(float(np.mean([h[k] for h in history[-50:]])), 4) for k in history[-1]}
             if history else {}}
+    out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")   # scored below, or by --score-only
     if heldback is not None:
-        held = scene_files(heldback)[:eval_scenes]
-        seg = LearnedSegmenter(LearnedConfig(weights=out, threads=threads))
-        log(f"scoring on {len(held)} held-back scenes of {heldback} ...")
-        card["heldback"] = {"folder": str(heldback), "manifest": _manifest(heldback), **evaluate(seg, held)}
-        log(json.dumps(card["heldback"], indent=1))
-    out.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+        card = score(out, heldback, eval_scenes, threads, log)
     log(f"-> {out} ({card['weights_bytes'] / 1e6:.1f} MB) and {out.with_suffix('.json')}")
+    return card
+
+
+def score(weights: Path, heldback: Path, eval_scenes: int | None = None, threads: int = TRAIN_THREADS, log=print) -> dict:
+    """Score existing weights on held-back scenes and record the result in their model card."""
+    card_path = Path(weights).with_suffix(".json")
+    try:
+        card = json.loads(card_path.read_text())
+    except (OSError, ValueError):
+        card = {"weights": Path(weights).name}
+    held = scene_files(heldback)[:eval_scenes]
+    log(f"scoring {weights} on {len(held)} held-back scenes of {heldback} ...")
+    card["heldback"] = {"folder": str(heldback), "manifest": _manifest(heldback), **evaluate(weights, held, threads=threads)}
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    log(json.dumps({k: v for k, v in card["heldback"].items() if k != "manifest"}, indent=1))
     return card
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.vision.segmentation.train", description=__doc__.split("\n\n")[0])
-    p.add_argument("--data", type=Path, action="append", required=True, metavar="DIR",
-                   help="a folder of generated scenes (repeatable)")
+    p.add_argument("--data", type=Path, action="append", default=[], metavar="DIR",
+                   help="a folder of generated scenes (repeatable; required unless --score-only)")
     p.add_argument("--heldback", type=Path, default=None, metavar="DIR", help="held-back scenes to score on")
     p.add_argument("--eval-scenes", type=int, default=None, metavar="N", help="score on the first N held-back scenes")
     p.add_argument("--out", type=Path, required=True, metavar="WEIGHTS.pt")
-    budget = p.add_mutually_exclusive_group(required=True)
+    budget = p.add_mutually_exclusive_group()
     budget.add_argument("--minutes", type=float, help="train for this long (wall clock)")
     budget.add_argument("--epochs", type=float, help="train for this many passes over the scenes")
+    budget.add_argument("--score-only", action="store_true",
+                        help="do not train: score the weights in --out on --heldback and update their model card")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=TRAIN_THREADS,
                    help=f"torch CPU threads of the training step (default {TRAIN_THREADS})")
     args = p.parse_args(argv)
+    log = lambda line: print(line, flush=True)  # noqa: E731
     try:
+        if args.score_only:
+            if args.heldback is None:
+                p.error("--score-only needs --heldback")
+            score(args.out, args.heldback, args.eval_scenes, args.threads, log)
+            return 0
+        if not args.data or (args.minutes is None and args.epochs is None):
+            p.error("training needs --data and one of --minutes or --epochs")
         train(args.data, args.out, args.heldback, args.minutes, args.epochs, args.seed, threads=args.threads,
-              eval_scenes=args.eval_scenes, log=lambda s: print(s, flush=True))
-    except DataError as exc:
+              eval_scenes=args.eval_scenes, log=log)
+    except (DataError, WeightsError) as exc:
         print(f"train: error: {exc}", file=sys.stderr)
         return 2
     return 0
