@@ -188,3 +188,12 @@ def test_vision_config_builds_the_learned_backend(tmp_path):
     assert isinstance(config.make_segmenter(), LearnedSegmenter)
     with pytest.raises(WeightsError, match="no weights file"):
         VisionConfig(segmenter="learned", learned_weights=tmp_path / "none.pt").make_segmenter()
+
+
+def test_a_click_without_depth_nearby_finds_nothing_and_a_click_off_the_image_is_an_error(segmenter):
+    frame = clutter_views()[0].frames[0]
+    holes = RGBD(color_rgb=frame.color_rgb, depth_m=np.zeros_like(frame.depth_m), intrinsics=frame.intrinsics,
+                 T_base_cam=None)
+    assert segmenter.segment_at(holes, (320, 240)) == []
+    with pytest.raises(ValueError, match="outside"):
+        segmenter.segment_at(frame, (640, 10))
