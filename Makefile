@@ -46,23 +46,26 @@ bench-%: setup
 	$(PY) -m bench $*
 
 # The learned segmenter (issue 12): scenes from the domain-randomized generator, seed 0 for training
-# and seed 1 held back for the numbers in the model card; a fixed training seed and time budget.
+# and seed 1 held back for the numbers in the model card; a fixed training seed and a fixed number
+# of passes (6 x 2000 scenes x 8 clicks: about 40 min on 2 busy cores, the shipped weights' run), so
+# the result does not depend on the machine's speed. The scenes are written by 2 processes.
 TRAIN_DATA      := run/train-data
 HELDBACK_DATA   := run/heldback-data
 TRAIN_SCENES    ?= 2000
 HELDBACK_SCENES ?= 200
-TRAIN_MINUTES   ?= 40
+TRAIN_EPOCHS    ?= 6
+GEN_WORKERS     ?= 2
 WEIGHTS         := services/vision/segmentation/weights/learned.pt
 
 $(TRAIN_DATA)/manifest.json: | setup
-	$(PY) -m services.sim generate --out $(TRAIN_DATA) --scenes $(TRAIN_SCENES) --seed 0 --overwrite
+	$(PY) -m services.sim generate --out $(TRAIN_DATA) --scenes $(TRAIN_SCENES) --seed 0 --workers $(GEN_WORKERS) --overwrite
 
 $(HELDBACK_DATA)/manifest.json: | setup
-	$(PY) -m services.sim generate --out $(HELDBACK_DATA) --scenes $(HELDBACK_SCENES) --seed 1 --overwrite
+	$(PY) -m services.sim generate --out $(HELDBACK_DATA) --scenes $(HELDBACK_SCENES) --seed 1 --workers $(GEN_WORKERS) --overwrite
 
 train: setup $(TRAIN_DATA)/manifest.json $(HELDBACK_DATA)/manifest.json
 	$(PY) -m services.vision.segmentation.train --data $(TRAIN_DATA) --heldback $(HELDBACK_DATA) \
-		--out $(WEIGHTS) --minutes $(TRAIN_MINUTES) --seed 0
+		--out $(WEIGHTS) --epochs $(TRAIN_EPOCHS) --seed 0
 
 up: setup
 	bash deploy/supervise.sh gpu-box up --loopback
