@@ -19,7 +19,6 @@ No camera pose is needed (a real recording has none). CUDA when available, CPU o
 """
 from __future__ import annotations
 
-import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -68,9 +67,11 @@ class LearnedConfig:
     """[choice] Crops per network call in ``segment``."""
     device: str | None = None
     """``cuda`` or ``cpu``; None: CUDA when available."""
-    threads: int = 0
-    """Torch CPU threads; 0: min(4, CPU count) [choice]: more threads than that gain little on an 80 px
-    crop and take cores from the other services on the machine."""
+    threads: int = 1
+    """Torch CPU threads [choice]: one. An 80 px crop gains little from more, and when another process
+    keeps a core busy (the wheelchair computer runs every service) torch's threads wait on each other:
+    measured here with a training run on the other core, 0.047 s per click with one thread against
+    0.72 s with two (``bench/vision.py``'s first run of the learned backend had two)."""
 
     def __post_init__(self) -> None:
         for name in ("min_confidence", "mask_threshold", "max_overlap"):
@@ -78,9 +79,10 @@ class LearnedConfig:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
         if self.widen_factor <= 1.0:
             raise ValueError(f"widen_factor must be > 1, got {self.widen_factor!r}")
-        if self.max_widen < 0 or self.border_px < 0 or self.threads < 0:
-            raise ValueError(f"max_widen, border_px and threads must be >= 0, got "
-                             f"{self.max_widen!r}, {self.border_px!r}, {self.threads!r}")
+        if self.max_widen < 0 or self.border_px < 0:
+            raise ValueError(f"max_widen and border_px must be >= 0, got {self.max_widen!r}, {self.border_px!r}")
+        if self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads!r}")
         if len(self.grid_cells) != 2 or min(self.grid_cells) < 1 or self.batch_size < 1:
             raise ValueError(f"grid_cells must be two counts >= 1 and batch_size >= 1, got "
                              f"{self.grid_cells!r}, {self.batch_size!r}")
@@ -156,7 +158,7 @@ class LearnedSegmenter(Segmenter):
             raise WeightsError("device 'cuda' asked for, but torch sees no CUDA device")
         self.device = torch.device(want)
         if self.device.type == "cpu":
-            torch.set_num_threads(config.threads or min(4, os.cpu_count() or 1))
+            torch.set_num_threads(config.threads)
         self.net, self.crop, self.classes = load_weights(config.weights, self.device)
 
     # -- the network on a batch of crops --------------------------------------------------------
