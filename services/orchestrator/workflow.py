@@ -220,7 +220,10 @@ class Workflow:
             task.cancel.set()                    # the first look's calls end at once
             if worker is not None:
                 worker.join()
-            raise result.get("error") or exc     # a first look that failed stopped the scan: its error tells why
+            # A first look that failed stopped the scan: its error tells why. One that the scan's own
+            # failure stopped (the cancel above) tells nothing: the scan's error does.
+            first = result.get("error")
+            raise first if first is not None and not isinstance(first, Stopped) else exc
         if worker is not None:
             worker.join()
         if "error" in result:
