@@ -37,6 +37,7 @@ from services.sim.randomized import SceneGenerator
 from services.sim.world import CommandError, SimWorld
 from services.vision.segmentation import BACKENDS, make_segmenter
 from services.vision.segmentation.scoring import MIN_CLICKABLE_PX
+from services.vision.segmentation.train import scene_frame
 
 SEEDS = range(200, 212)          # scenes of our renders
 OBJECTS_PER_SCENE = (4, 7)       # drawn uniformly in [4, 7)
@@ -143,11 +144,8 @@ def _generated(width: int, height: int, n: int):
     with SceneGenerator(width, height) as gen:
         for i in range(n):
             s = gen.scene(HELDBACK_SEED, i)
-            K = s.K
-            k = Intrinsics(width_px=width, height_px=height, fx_px=float(K[0, 0]), fy_px=float(K[1, 1]),
-                           cx_px=float(K[0, 2]), cy_px=float(K[1, 2]))
-            yield RGBD(color_rgb=s.color_rgb, depth_m=s.depth_m.astype(np.float32), intrinsics=k,
-                       T_base_cam=s.T_base_cam), s.instance_ids.astype(np.int32)
+            arrays = {"K": s.K, "color_rgb": s.color_rgb, "depth_m": s.depth_m, "T_base_cam": s.T_base_cam}
+            yield scene_frame(arrays, with_pose=True), s.instance_ids.astype(np.int32)
 
 
 def _class_rows(pairs: list[tuple[str, str]]) -> list[dict]:

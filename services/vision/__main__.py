@@ -280,9 +280,7 @@ def cmd_overlay(args: argparse.Namespace) -> int:
             raise _UsageError(f"--at {u},{v} lies outside the {w}x{h} image")
     panels, report = [], []
     for backend in args.backend or [DEFAULT_BACKEND]:
-        segmenter = make_segmenter(backend)
-        graspable_text = args.graspable if args.graspable is not None else ",".join(segmenter.classes)
-        segmenter, graspable = _segmenter(argparse.Namespace(backend=backend, graspable=graspable_text))
+        segmenter, graspable = _segmenter(argparse.Namespace(backend=backend, graspable=args.graspable))
         picks, start = [], time.perf_counter()
         for uv in args.at:
             result = select_and_vote([segmenter.segment_at(frame, uv)], uv, graspable, args.radius_px)

@@ -129,14 +129,15 @@ def load_scene(path: Path) -> dict[str, np.ndarray]:
         raise DataError(f"{path}: not a readable scene file ({exc})") from None
 
 
-def scene_frame(scene: dict[str, np.ndarray]) -> RGBD:
-    """The scene as a camera frame, without its camera pose (a real frame has none)."""
+def scene_frame(scene: dict[str, np.ndarray], with_pose: bool = False) -> RGBD:
+    """The scene as a camera frame; without its camera pose (a real frame has none) unless ``with_pose``
+    (the robot's frames have one: the benchmark gives it, as the model-free backend's gravity prior)."""
     K = scene["K"]
     h, w = scene["depth_m"].shape
     k = Intrinsics(width_px=w, height_px=h, fx_px=float(K[0, 0]), fy_px=float(K[1, 1]),
                    cx_px=float(K[0, 2]), cy_px=float(K[1, 2]))
     return RGBD(color_rgb=scene["color_rgb"], depth_m=scene["depth_m"].astype(np.float32), intrinsics=k,
-                T_base_cam=None)
+                T_base_cam=scene["T_base_cam"] if with_pose else None)
 
 
 def dataset_classes(folders: Sequence[Path]) -> list[str]:
