@@ -5,6 +5,7 @@
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
 #   make up/down   both machines' supervisors on this one (loopback, two routers)
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
+#   make eval      the dissertation's chapter-8 experiments in the sim: experiments/results/report.md
 #   make train     generate training and held-back scenes (run/), train the learned segmenter,
 #                  write services/vision/segmentation/weights/learned.pt and its model card
 
@@ -14,7 +15,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean train
+.PHONY: setup test demo schemas supervisord bench up down clean train eval
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -44,6 +45,10 @@ bench: setup
 
 bench-%: setup
 	$(PY) -m bench $*
+
+# The chapter-8 experiments (issue 13): report in experiments/results/report.md.
+eval: setup
+	$(PY) -m experiments
 
 # The learned segmenter (issue 12): scenes from the domain-randomized generator, seed 0 for training
 # and seed 1 held back for the numbers in the model card; a fixed training seed and a fixed number
