@@ -26,7 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from services.sim.objects import LIBRARY, MeshObject, load_object_config
+from services.core.meshfile import MESH_SUFFIXES
+from services.sim.objects import LIBRARY, MeshObject, is_mesh_path, load_object_config
 from services.sim.serve import add_serve_parser
 from services.sim.trial import TrialResult, pose_from_xyz_xyzw, run_batch, summarize, trial_on_object
 from services.sim.world import MAX_BURST_FRAMES, CommandError, SimWorld, scene_specs
@@ -36,13 +37,20 @@ def _user_objects(args: argparse.Namespace) -> dict[str, MeshObject]:
     return load_object_config(args.objects_config) if args.objects_config else {}
 
 
-def _mesh_entry(args: argparse.Namespace, user: dict[str, MeshObject]) -> dict[str, MeshObject]:
-    """A mesh path given on the command line becomes a user object with the given mass and friction."""
-    name = args.object
-    if Path(name).suffix.lower() in (".obj", ".stl"):
-        user = {**user, name: MeshObject(mesh=Path(name), mass_kg=args.mass, friction=args.friction,
-                                         scale=args.scale, class_name=args.class_name)}
-    return user
+def _mesh_entries(args: argparse.Namespace, names: list[str], user: dict[str, MeshObject]) -> dict[str, MeshObject]:
+    """Mesh paths among ``names`` become user objects with the command's --scale, --mass, --friction
+    and --class-name (a registered name keeps its config entry)."""
+    extra = {name: MeshObject(mesh=Path(name), mass_kg=args.mass, friction=args.friction, scale=args.scale,
+                              class_name=args.class_name)
+             for name in names if is_mesh_path(name) and name not in user}
+    return {**user, **extra}
+
+
+def _object_names(args: argparse.Namespace, user: dict[str, MeshObject]) -> list[str]:
+    """The names of --objects: 'all' (the library and the config's objects) or a comma-separated list."""
+    if args.objects == "all":
+        return sorted(LIBRARY) + sorted(user)
+    return [n.strip() for n in args.objects.split(",") if n.strip()]
 
 
 def _print_trial(r: TrialResult) -> None:
@@ -58,7 +66,7 @@ def _print_trial(r: TrialResult) -> None:
 
 
 def cmd_trial(args: argparse.Namespace) -> int:
-    user = _mesh_entry(args, _user_objects(args))
+    user = _mesh_entries(args, [args.object], _user_objects(args))
     T = pose_from_xyz_xyzw(args.grasp.split()) if args.grasp else None
     with SimWorld(user_objects=user) as world:
         result = trial_on_object(world, args.object, args.seed, T, args.width)
@@ -72,7 +80,8 @@ def cmd_trial(args: argparse.Namespace) -> int:
 
 def cmd_trials(args: argparse.Namespace) -> int:
     user = _user_objects(args)
-    names = sorted(LIBRARY) + sorted(user) if args.objects == "all" else args.objects.split(",")
+    names = _object_names(args, user)
+    user = _mesh_entries(args, names, user)
     with SimWorld(user_objects=user) as world:
         results = run_batch(world, names, range(args.seed0, args.seed0 + args.seeds), Path(args.out),
                             progress=not args.no_progress)
@@ -104,11 +113,12 @@ def cmd_capture(args: argparse.Namespace) -> int:
 
     if not 1 <= args.frames <= MAX_BURST_FRAMES:
         raise CommandError(f"--frames must be in [1, {MAX_BURST_FRAMES}], got {args.frames}")
-    names = [n.strip() for n in args.objects.split(",") if n.strip()]
+    user = _user_objects(args)
+    names = _object_names(args, user)
     out = Path(args.out)
     if (out / CAMERA_FILE).exists() and not args.overwrite:
         raise CommandError(f"{out}: a recording exists already (--overwrite replaces it)")
-    with SimWorld(user_objects=_user_objects(args)) as world:
+    with SimWorld(user_objects=_mesh_entries(args, names, user)) as world:
         world.reset(args.seed, names)
         frames, instance_ids = world.capture_with_ids(args.frames)
     write_recording(out, frames, overwrite=args.overwrite)
@@ -123,8 +133,8 @@ def cmd_export_models(args: argparse.Namespace) -> int:
     from services.sim.meshes import export_models  # open3d: only this command needs it
 
     user = _user_objects(args)
-    names = sorted(LIBRARY) + sorted(user) if args.objects == "all" else args.objects.split(",")
-    files = export_models(scene_specs(args.seed, names, user), args.dir)
+    names = _object_names(args, user)
+    files = export_models(scene_specs(args.seed, names, _mesh_entries(args, names, user)), args.dir)
     for name, path in files.items():
         print(f"python -m services.vision.known add {name} --mesh {path}")
     return 0
@@ -164,21 +174,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m services.sim", description=__doc__.split("\n")[0])
     parser.add_argument("--objects-config", help="TOML file of user mesh objects ([[object]] entries)")
     sub = parser.add_subparsers(dest="command", required=True)
+    # Options of a mesh file named in place of an object (a config entry has its own keys).
+    mesh = argparse.ArgumentParser(add_help=False)
+    group = mesh.add_argument_group("mesh files given as objects")
+    group.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (0.001 for mm)")
+    group.add_argument("--mass", type=float, default=0.2, help="mass of a mesh object, kg")
+    group.add_argument("--friction", type=float, default=0.6, help="sliding friction of a mesh object")
+    group.add_argument("--class-name", default="object", help="class name of a mesh object")
+    formats = "/".join(s[1:] for s in MESH_SUFFIXES)
 
-    p = sub.add_parser("trial", help="one grasp trial (dissertation sec. 8.3)")
-    p.add_argument("--object", required=True, help="library name, registered user object, or .obj/.stl path")
+    p = sub.add_parser("trial", parents=[mesh], help="one grasp trial (dissertation sec. 8.3)")
+    p.add_argument("--object", required=True, help=f"library name, registered user object, or mesh file ({formats})")
     p.add_argument("--grasp", help='T_base_gripper as "x y z qx qy qz qw" (default: top-down over the centre)')
     p.add_argument("--width", type=float, help="pre-grasp opening in metres (default: the full 0.085 m stroke)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the result as JSON")
-    p.add_argument("--mass", type=float, default=0.2, help="mass of a mesh object, kg")
-    p.add_argument("--friction", type=float, default=0.6, help="sliding friction of a mesh object")
-    p.add_argument("--scale", type=float, default=1.0, help="mesh units to metres (0.001 for mm)")
-    p.add_argument("--class-name", default="object", help="class name of a mesh object")
     p.set_defaults(func=cmd_trial)
 
-    p = sub.add_parser("trials", help="default-grasp trials over objects and seeds, to CSV and JSON")
-    p.add_argument("--objects", default="all", help="'all' or comma-separated names")
+    p = sub.add_parser("trials", parents=[mesh], help="default-grasp trials over objects and seeds, to CSV and JSON")
+    p.add_argument("--objects", default="all", help="'all' or comma-separated names or mesh files")
     p.add_argument("--seeds", type=int, default=5, help="number of seeds per object")
     p.add_argument("--seed0", type=int, default=0, help="first seed")
     p.add_argument("--out", required=True, help="output folder")
@@ -190,18 +204,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("objects", help="list the object library")
     p.set_defaults(func=cmd_objects)
 
-    p = sub.add_parser("capture", help="render a burst of a scene as a recording (what --replay reads) with "
+    p = sub.add_parser("capture", parents=[mesh], help="render a burst of a scene as a recording (what --replay reads) with "
                                        "ground-truth labels/NNNNNN.png")
-    p.add_argument("--objects", required=True, help="comma-separated names (label k = the k-th)")
+    p.add_argument("--objects", required=True, help="comma-separated names or mesh files (label k = the k-th)")
     p.add_argument("--seed", type=int, default=0, help="scene seed (object sizes, placement, sensor noise)")
     p.add_argument("--frames", type=int, default=1, help=f"frames in the burst (1..{MAX_BURST_FRAMES})")
     p.add_argument("--out", required=True, help="the recording folder")
     p.add_argument("--overwrite", action="store_true", help="replace a recording already in --out")
     p.set_defaults(func=cmd_capture)
 
-    p = sub.add_parser("export-models", help="write the objects' meshes for python -m services.vision.known add")
+    p = sub.add_parser("export-models", parents=[mesh], help="write the objects' meshes for python -m services.vision.known add")
     p.add_argument("dir", help="output folder (one <name>.ply per object, metres, object frame)")
-    p.add_argument("--objects", default="all", help="'all' or comma-separated names (default: all)")
+    p.add_argument("--objects", default="all", help="'all' or comma-separated names or mesh files (default: all)")
     p.add_argument("--seed", type=int, default=0, help="the scene seed the objects' sizes are drawn from")
     p.set_defaults(func=cmd_export_models)
 
@@ -222,7 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (CommandError, KeyError, ValueError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        # One line: a KeyError's str() would add quotes, a multi-line MuJoCo message its XML context.
+        message = str(exc.args[0]) if isinstance(exc, KeyError) and exc.args else str(exc)
+        print(f"error: {message.splitlines()[0] if message else type(exc).__name__}", file=sys.stderr)
         return 2
 
 

@@ -3,27 +3,29 @@
 Every object is an :class:`ObjectSpec`: a rigid body made of MuJoCo geoms in its own frame O,
 whose origin lies at the bottom of the object (z = 0 touches the table when it rests as generated),
 below the centre of its main body. Concave shapes (cups, mug, bowl, tape roll, banana) are compositions of convex
-primitives, so they collide as they look. A user mesh collides through its convex parts: given
-(e.g. V-HACD ``collision_*.obj`` files), computed with CoACD when it is installed, or, failing
-both, the convex hull of the whole mesh (with a warning).
+primitives, so they collide as they look. A user mesh (any file ``services/core/meshfile.py`` reads:
+OBJ, STL, PLY, OFF, GLB/glTF, URDF) collides through its convex parts: given (V-HACD collision
+files, a URDF's ``<collision>``), the mesh's own parts when each is a convex solid, or computed with
+CoACD when it is installed, failing all of these the convex hull of the whole mesh (with a warning).
 
 Class names follow COCO where COCO has one (the segmentation network's vocabulary).
 """
 from __future__ import annotations
 
 import dataclasses
-
 import glob
-import hashlib
 import logging
-import os
 import tomllib
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from services.core.meshfile import (MESH_SUFFIXES, MeshFileError, MeshPart, convex_parts, is_degenerate,
+                                    read_mesh_file)
 
 log = logging.getLogger(__name__)
 
@@ -264,16 +266,22 @@ LIBRARY: dict[str, Callable[[np.random.Generator], ObjectSpec]] = {
 }
 
 
+def is_mesh_path(name: str) -> bool:
+    """Whether an object name is a mesh file path (by its suffix) rather than a library or config name."""
+    return Path(name).suffix.lower() in MESH_SUFFIXES
+
+
 def make_object(name: str, rng: np.random.Generator, user: dict[str, "MeshObject"] | None = None) -> ObjectSpec:
     """A library object with randomized parameters, a registered user mesh, or a mesh file path."""
     if name in LIBRARY:
         return LIBRARY[name](rng)
     if user and name in user:
         return user[name].spec()
-    if Path(name).suffix.lower() in (".obj", ".stl"):
+    if is_mesh_path(name):
         return MeshObject(mesh=Path(name)).spec()
     known = sorted(LIBRARY) + sorted(user or {})
-    raise KeyError(f"unknown object {name!r}: not a library name ({', '.join(known)}) nor an .obj/.stl path")
+    raise KeyError(f"unknown object {name!r}: not a library name ({', '.join(known)}) nor a mesh file "
+                   f"({', '.join(MESH_SUFFIXES)})")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -284,8 +292,12 @@ def make_object(name: str, rng: np.random.Generator, user: dict[str, "MeshObject
 class MeshObject:
     """A user's object from a mesh file, as one config entry or a command-line path.
 
-    ``collision``: a glob of convex part files (e.g. V-HACD's ``collision_*.obj``); by default the
-    files ``collision_*.obj`` beside the mesh or in a folder named after it are used when present.
+    ``mesh``: any format of :data:`services.core.meshfile.MESH_SUFFIXES` (read there). A URDF gives
+    both the visual mesh (its ``<visual>`` elements) and the collision parts (its ``<collision>``).
+    ``collision``: a glob of collision files (e.g. V-HACD's ``collision_*.obj``), each part of each file
+    one convex part; by default the files ``collision_*.obj`` beside the mesh or in a folder named
+    after it are used when present. Without any, the mesh itself gives the parts: part by part when
+    every part is a convex solid (a V-HACD file given as the mesh), else a CoACD decomposition.
     The mesh's +z is up; it is placed with its lowest point on the table.
     """
 
@@ -294,128 +306,72 @@ class MeshObject:
     class_name: str = "object"
     mass_kg: float = 0.2
     friction: float = 0.6
-    scale: float = 1.0                      # e.g. 0.001 for a mesh in millimetres
+    scale: float = 1.0                      # file units to metres, e.g. 0.001 for a mesh in millimetres
     collision: str | None = None
     rgba: tuple[float, float, float, float] = (0.6, 0.6, 0.65, 1.0)
 
     def spec(self) -> ObjectSpec:
-        mesh = _read_mesh(self.mesh)
-        if len(mesh.triangles) == 0:
-            raise ValueError(f"{self.mesh}: no triangles could be read (OBJ or STL expected)")
-        if len(mesh.triangles) > MAX_VISUAL_TRIANGLES:
-            mesh = mesh.simplify_quadric_decimation(MAX_VISUAL_TRIANGLES)
-        v = np.asarray(mesh.vertices) * self.scale
-        lo, hi = v.min(0), v.max(0)
-        shift = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])  # footprint centre, bottom at 0
-        meshes = {"visual": MeshData(v + shift, np.asarray(mesh.triangles))}
-        for i, part in enumerate(self._collision_parts(np.asarray(mesh.vertices), np.asarray(mesh.triangles))):
-            meshes[f"part{i}"] = MeshData(part * self.scale + shift, None)
+        """The object as MuJoCo geoms. The file is read once per (file, modification time, scale,
+        collision): trials reset the same object many times."""
+        mesh = Path(self.mesh)
+        try:
+            stamp = mesh.stat().st_mtime_ns
+        except OSError:
+            stamp = None                   # read_mesh_file names the missing file
+        meshes = _mesh_object_geometry(mesh, stamp, float(self.scale), self.collision)
         geoms = [Geom("mesh", mesh="visual", role="visual")]
         geoms += [Geom("mesh", mesh=k, role="collision") for k in meshes if k != "visual"]
-        return ObjectSpec(self.name or self.mesh.stem, self.class_name, "mesh", tuple(geoms), self.rgba,
-                          self.mass_kg, self.friction, meshes)
-
-    def _collision_parts(self, vertices: np.ndarray, faces: np.ndarray) -> list[np.ndarray]:
-        pattern = self.collision
-        if pattern is None:
-            for cand in (self.mesh.parent / "collision_*.obj", self.mesh.with_suffix("") / "collision_*.obj"):
-                if glob.glob(str(cand)):
-                    pattern = str(cand)
-                    break
-        if pattern is not None:
-            files = sorted(glob.glob(pattern))
-            if not files:
-                raise ValueError(f"{self.mesh}: no collision parts match {pattern!r}")
-            # A V-HACD file holds one convex part per ``o`` block: each block is a part of its own.
-            return [part for f in files for part in _collision_file_parts(Path(f))]
-        return convex_decomposition(vertices, faces, label=str(self.mesh))
+        return ObjectSpec(self.name or mesh.stem, self.class_name, "mesh", tuple(geoms), self.rgba,
+                          self.mass_kg, self.friction, dict(meshes))
 
 
-def read_obj(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The ``o`` blocks of a Wavefront OBJ as (vertices (V, 3), triangles (F, 3)) each, vertices
-    indexed per block. Quads and n-gons are split into fans (open3d's reader drops them); texture and
-    normal indices are ignored; one block when the file has no ``o`` lines."""
-    vertices: list[list[float]] = []
-    blocks: list[list[list[int]]] = [[]]
-    try:
-        lines = Path(path).read_text(errors="replace").splitlines()
-    except OSError as exc:
-        raise ValueError(f"{path}: {exc}") from None
-    for n, line in enumerate(lines, 1):
-        tok = line.split()
-        if not tok:
-            continue
-        try:
-            if tok[0] == "v":
-                vertices.append([float(x) for x in tok[1:4]])
-            elif tok[0] == "o" and blocks[-1]:
-                blocks.append([])
-            elif tok[0] == "f":
-                idx = [int(t.split("/")[0]) for t in tok[1:]]
-                idx = [i - 1 if i > 0 else len(vertices) + i for i in idx]   # OBJ: 1-based, negative = relative
-                blocks[-1] += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
-        except (ValueError, IndexError):
-            raise ValueError(f"{path}:{n}: not an OBJ vertex or face line: {line.strip()!r}") from None
-    v_all = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
-    out = []
-    for faces in blocks:
-        if not faces:
-            continue
-        f = np.asarray(faces, dtype=np.int64)
-        if f.min() < 0 or f.max() >= len(v_all):
-            raise ValueError(f"{path}: a face refers to a vertex that does not exist")
-        used, inverse = np.unique(f, return_inverse=True)
-        out.append((v_all[used], inverse.reshape(-1, 3)))
-    return out
+@lru_cache(maxsize=64)
+def _mesh_object_geometry(mesh_path: Path, stamp: int | None, scale: float,
+                          collision: str | None) -> dict[str, MeshData]:
+    """The visual mesh and the convex collision parts of a user object, in its frame O (footprint
+    centre at x = y = 0, lowest point at z = 0), metres."""
+    visual = read_mesh_file(mesh_path, scale).joined()
+    why = is_degenerate(visual.vertices)
+    if why is not None:          # MuJoCo refuses even a visual mesh of under 4 vertices
+        raise MeshFileError(f"{mesh_path}: the whole mesh is degenerate, {why}: no usable collision part")
+    parts = _collision_parts(mesh_path, scale, collision)
+    if len(visual.faces) > MAX_VISUAL_TRIANGLES:
+        visual = _decimated(visual)
+    lo, hi = visual.vertices.min(0), visual.vertices.max(0)
+    shift = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
+    meshes = {"visual": MeshData(visual.vertices + shift, visual.faces)}
+    for i, part in enumerate(parts):
+        meshes[f"part{i}"] = MeshData(part + shift, None)
+    return meshes
 
 
-def _read_mesh(path: Path):
-    """A triangle mesh (open3d) from an OBJ (all its blocks joined, n-gons split) or any format open3d reads."""
+def _collision_parts(mesh_path: Path, scale: float, collision: str | None) -> list[np.ndarray]:
+    if mesh_path.suffix.lower() == ".urdf" and collision is None:
+        return convex_parts(read_mesh_file(mesh_path, scale, role="collision", check_size=False), collision_file=True)
+    pattern = collision
+    if pattern is None:
+        for cand in (mesh_path.parent / "collision_*.obj", mesh_path.with_suffix("") / "collision_*.obj"):
+            if glob.glob(str(cand)):
+                pattern = str(cand)
+                break
+    if pattern is None:
+        return convex_parts(read_mesh_file(mesh_path, scale, check_size=False), collision_file=False)
+    files = sorted(glob.glob(pattern))
+    if not files:
+        raise MeshFileError(f"{mesh_path}: no collision files match {pattern!r}")
+    # A V-HACD file holds one convex part per ``o`` block: each block is a part of its own.
+    return [part for f in files
+            for part in convex_parts(read_mesh_file(f, scale, check_size=False), collision_file=True)]
+
+
+def _decimated(part: MeshPart) -> MeshPart:
+    """A visual mesh cut to :data:`MAX_VISUAL_TRIANGLES` so that rendering stays fast."""
     import open3d as o3d
 
-    if Path(path).suffix.lower() != ".obj":
-        return o3d.io.read_triangle_mesh(str(path))
-    mesh = o3d.geometry.TriangleMesh()
-    for v, f in read_obj(path):
-        mesh += o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
-    return mesh
-
-
-def _collision_file_parts(path: Path) -> list[np.ndarray]:
-    """The convex parts of one collision file: each OBJ block with at least 4 vertices (MuJoCo's minimum
-    for a hull; smaller blocks are skipped with a warning), or the whole file of another format."""
-    import open3d as o3d
-
-    if path.suffix.lower() != ".obj":
-        return [np.asarray(o3d.io.read_triangle_mesh(str(path)).vertices)]
-    parts = []
-    for k, (v, _) in enumerate(read_obj(path)):
-        if len(v) < 4:
-            log.warning("%s: part %d has %d vertices (a hull needs 4): skipped", path, k, len(v))
-        else:
-            parts.append(v)
-    if not parts:
-        raise ValueError(f"{path}: no collision part with at least 4 vertices")
-    return parts
-
-
-def convex_decomposition(vertices: np.ndarray, faces: np.ndarray, label: str = "mesh") -> list[np.ndarray]:
-    """Convex parts (vertex arrays) of a mesh with CoACD, cached on disk by content; the hull without it."""
-    try:
-        import coacd
-    except ImportError:
-        log.warning("%s: no collision parts and coacd is not installed: it collides as its convex hull", label)
-        return [vertices]
-    key = hashlib.sha1(vertices.tobytes() + faces.tobytes()).hexdigest()[:16]
-    cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "hitl-sim" / f"coacd-{key}.npz"
-    if cache.exists():
-        with np.load(cache) as z:
-            return [z[k] for k in sorted(z.files, key=int)]
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(coacd.Mesh(vertices, faces))
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(cache, **{str(i): np.asarray(p[0]) for i, p in enumerate(parts)})
-    return [np.asarray(p[0]) for p in parts]
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.vertices),
+                                     o3d.utility.Vector3iVector(part.faces.astype(np.int32)))
+    mesh = mesh.simplify_quadric_decimation(MAX_VISUAL_TRIANGLES)
+    return MeshPart(part.name, np.asarray(mesh.vertices), np.asarray(mesh.triangles, dtype=np.int64))
 
 
 def load_object_config(path: str | Path) -> dict[str, MeshObject]:

@@ -130,7 +130,9 @@ def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, grippe
     assets, bodies = [], []
     for k, spec in enumerate(objects):
         for key, mesh in spec.meshes.items():
-            face = f' face="{mjcf_numbers(mesh.faces.astype(int))}"' if mesh.faces is not None else ""
+            # A visual mesh (faces, density 0) needs no volume: "shell" lets a flat or open one compile.
+            face = (f' face="{mjcf_numbers(mesh.faces.astype(int))}" inertia="shell"' if mesh.faces is not None
+                    else "")
             assets.append(f'<mesh name="obj{k}_{key}" vertex="{mjcf_numbers(mesh.vertices_m)}"{face}/>')
         geoms = "\n      ".join(object_geom_xml(g, f"obj{k}_g{i}", spec.rgba, spec.friction, f"obj{k}_")
                                 for i, g in enumerate(spec.geoms))

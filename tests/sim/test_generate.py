@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import logging
 
 import numpy as np
 import pytest
@@ -10,7 +9,6 @@ import pytest
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.__main__ import main
 from services.sim.camera import DepthNoise, KinectNoise, occlusion_shadow
-from services.sim.objects import MeshObject, read_obj
 from services.sim.randomized import (CONTRACT_ARRAYS, MANIFEST_FILE, ROLE_OBJECT, ROLE_ROBOT, ROLE_ROOM,
                                      ROLE_SUPPORT, SceneGenerator, SceneRanges, ycb_objects)
 
@@ -197,22 +195,6 @@ def test_occlusion_shadow_lies_beside_the_near_surface_on_one_side():
     hidden = occlusion_shadow(z, 400.0 * 0.05)         # 20 px m: the shadow is 20 * (1/0.6 - 1) = 13 px wide
     assert hidden[:, 27:40].all() and not hidden[:, 21:25].any() and not hidden[:, 40:].any()
     assert hidden[:, :19].all()                        # the left border band: 20 px at 1 m
-
-
-def test_obj_reader_splits_ngons_and_blocks(tmp_path, caplog):
-    f = tmp_path / "parts.obj"
-    f.write_text("o a\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nf 1/1/1 2/2/2 3/3/3 4/4/4\nf 1 2 5\n"
-                 "o b\nv 2 0 0\nv 3 0 0\nv 3 1 0\nf -3 -2 -1\n")
-    blocks = read_obj(f)
-    assert [len(v) for v, _ in blocks] == [5, 3]
-    assert len(blocks[0][1]) == 3                      # the quad in two triangles, and one more
-    with caplog.at_level(logging.WARNING):
-        spec = MeshObject(mesh=f, collision=str(f)).spec()
-    assert "3 vertices" in caplog.text                 # block b cannot be a hull: skipped, said so
-    assert sum(k.startswith("part") for k in spec.meshes) == 1
-    (tmp_path / "bad.obj").write_text("v 0 0 0\nf 1 2 x\n")
-    with pytest.raises(ValueError, match="bad.obj:2"):
-        read_obj(tmp_path / "bad.obj")
 
 
 def test_the_scanned_meshes_load():

@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     add = sub.add_parser("add", parents=[common], help="add an object from a mesh or a recorded cloud")
     add.add_argument("name")
     source = add.add_mutually_exclusive_group(required=True)
-    source.add_argument("--mesh", type=Path, help="OBJ, STL, PLY, OFF or glTF mesh, sampled by ray casting")
+    source.add_argument("--mesh", type=Path, help="OBJ, STL, PLY, OFF, GLB/glTF or URDF mesh, sampled by ray casting")
     source.add_argument("--cloud", type=Path, help="recorded cloud of the object: .ply, .pcd, .xyz or .npy (N x 3 or N x 6)")
     add.add_argument("--scale", type=float, default=1.0, help="file units to metres (e.g. 0.001 for mm)")
     add.add_argument("--grasps", help="JSON file of stored grasps (T_obj_gripper, width_m), or 'auto' for the "

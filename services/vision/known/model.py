@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
+from services.core.meshfile import MESH_IMPORT, MeshFileError, read_mesh_file
+
 SCAN_DIRECTIONS = 60
 """[choice] Ray-casting directions, spread evenly on the sphere (a Fibonacci lattice): neighbours
 are about 26 deg apart, so any surface patch is seen within 13 deg of head-on and only deep, narrow
@@ -40,18 +42,17 @@ NORMAL_NEIGHBOURS = 30
 """[choice] Neighbours for estimating and orienting the normals of a recorded cloud (open3d's
 hybrid search): enough for a stable plane fit at the model voxel."""
 
-MIN_DIAMETER_M = 0.005
+MIN_DIAMETER_M = MESH_IMPORT.min_object_size_m
 """A model smaller than this (5 mm) cannot be matched by a D435 at arm's length; usually a mesh in
-metres given a ``--scale`` it did not need."""
+metres given a ``--scale`` it did not need (the size a mesh file is warned about, an error here)."""
 
-MAX_DIAMETER_M = 2.0
+MAX_DIAMETER_M = MESH_IMPORT.max_object_size_m
 """A model larger than this (2 m) is no graspable object; usually a mesh in millimetres given
 without ``--scale 0.001``."""
 
 MIN_MODEL_POINTS = 50
 """Fewer model points than this cannot carry the geometry (the second rule of sec. 4.3)."""
 
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".off", ".gltf", ".glb")
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".npy")
 
 
@@ -151,16 +152,16 @@ def model_from_cloud(points: np.ndarray, normals: np.ndarray | None = None, scal
 
 
 def read_mesh(path: str | Path) -> o3d.geometry.TriangleMesh:
-    """A triangle mesh from an OBJ, STL, PLY, OFF or glTF file."""
-    path = Path(path)
-    if path.suffix.lower() not in MESH_SUFFIXES:
-        raise KnownObjectError(f"{path}: not a mesh file (expected {', '.join(MESH_SUFFIXES)})")
-    if not path.is_file():
-        raise KnownObjectError(f"{path}: no such file")
-    mesh = o3d.io.read_triangle_mesh(str(path))
-    if len(mesh.triangles) == 0:
-        raise KnownObjectError(f"{path}: no triangles could be read")
-    return mesh
+    """A triangle mesh (all parts of the file joined, in the file's units) from any file
+    ``services/core/meshfile.py`` reads: OBJ (n-gons, blocks), STL, PLY, OFF, GLB/glTF, URDF (its
+    visual meshes). The size is checked after scaling, by :func:`model_from_mesh` (an error there,
+    naming ``--scale``), so the reader's unit warning is not asked for."""
+    try:
+        part = read_mesh_file(path, check_size=False).joined()
+    except MeshFileError as exc:
+        raise KnownObjectError(str(exc)) from None
+    return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.vertices),
+                                     o3d.utility.Vector3iVector(part.faces.astype(np.int32)))
 
 
 def read_cloud(path: str | Path) -> tuple[np.ndarray, np.ndarray | None]:
