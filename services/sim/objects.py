@@ -321,8 +321,28 @@ class MeshObject:
         meshes = _mesh_object_geometry(mesh, stamp, float(self.scale), self.collision)
         geoms = [Geom("mesh", mesh="visual", role="visual")]
         geoms += [Geom("mesh", mesh=k, role="collision") for k in meshes if k != "visual"]
-        return ObjectSpec(self.name or mesh.stem, self.class_name, "mesh", tuple(geoms), self.rgba,
+        return ObjectSpec(self.name or default_object_name(mesh), self.class_name, "mesh", tuple(geoms), self.rgba,
                           self.mass_kg, self.friction, dict(meshes))
+
+
+#: File and folder names that say what a file is for, not which object it is (V-HACD's
+#: ``collision_vhacd.obj``, ``model.urdf``, ``textured_simple.obj``, ``meshes/model.obj``) [choice].
+_ROLE_NAMES = ("model", "mesh", "meshes", "models", "urdf", "collision", "visual", "textured", "vhacd")
+
+
+def default_object_name(mesh: Path) -> str:
+    """The name of an object known by its file alone: the file's stem, or, when that names the file's
+    role (``collision_vhacd``, ``model``), the nearest folder above it whose name does not."""
+    def is_role(name: str) -> bool:
+        return any(name.lower() == r or name.lower().startswith(r + "_") or name.lower().endswith("_" + r)
+                   for r in _ROLE_NAMES)
+
+    if not is_role(mesh.stem):
+        return mesh.stem
+    for folder in Path(mesh).absolute().parents:
+        if folder.name and not is_role(folder.name):
+            return folder.name
+    return mesh.stem
 
 
 @lru_cache(maxsize=64)
@@ -379,12 +399,12 @@ def load_object_config(path: str | Path) -> dict[str, MeshObject]:
 
         [[object]]
         name = "my_mug"
-        mesh = "meshes/mug.obj"
+        mesh = "meshes/mug.obj"             # OBJ, STL, PLY, OFF, GLB/glTF or URDF
         class_name = "cup"
         mass_kg = 0.3
         friction = 0.6
-        scale = 0.001                       # optional
-        collision = "meshes/mug/collision_*.obj"   # optional
+        scale = 0.001                       # optional: file units to metres (here millimetres)
+        collision = "meshes/mug/collision_*.obj"   # optional: a glob of collision files
     """
     path = Path(path)
     try:
@@ -401,12 +421,19 @@ def load_object_config(path: str | Path) -> dict[str, MeshObject]:
         if unknown:
             raise ValueError(f"object config {path}: [[object]] entry {k} has unknown keys {sorted(unknown)}; "
                              f"known: mesh, {', '.join(sorted(fields))}")
+        if not isinstance(entry["mesh"], str) or (entry.get("collision") is not None
+                                                  and not isinstance(entry["collision"], str)):
+            raise ValueError(f"object config {path}: [[object]] entry {k}: 'mesh' and 'collision' must be paths (strings)")
+        scale = entry.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale < float("inf"):
+            raise ValueError(f"object config {path}: [[object]] entry {k}: 'scale' must be a number > 0 "
+                             f"(file units to metres, 0.001 for mm), got {scale!r}")
         mesh = path.parent / entry.pop("mesh")
         if "collision" in entry:
             entry["collision"] = str(path.parent / entry["collision"])
         if "rgba" in entry:
             entry["rgba"] = tuple(entry["rgba"])
         obj = MeshObject(mesh=mesh, **entry)
-        obj = replace(obj, name=obj.name or mesh.stem)
+        obj = replace(obj, name=obj.name or default_object_name(mesh))
         out[obj.name] = obj
     return out

@@ -113,7 +113,7 @@ def test_urdf_collision_and_visual_meshes_with_scale_origin_and_joints(tmp_path)
     (_box().apply_scale(1000)).export(pkg / "meshes" / "box_mm.stl")             # millimetres
     (pkg / "meshes" / "box_parts.obj").write_text(_obj_block("a", CORNERS, 1) + _obj_block("b", CORNERS + [0.06, 0, 0], 9))
     urdf = pkg / "urdf" / "thing.urdf"
-    urdf.write_text(f"""<?xml version="1.0"?>
+    urdf.write_text("""<?xml version="1.0"?>
 <robot name="thing">
   <link name="base">
     <visual><geometry><mesh filename="package://my_robot_objects/meshes/box_mm.stl" scale="0.001 0.001 0.001"/></geometry></visual>

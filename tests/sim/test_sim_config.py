@@ -10,6 +10,9 @@ from services.sim.objects import load_object_config
     ('[[object]]\nname = "x"\n', "has no 'mesh'"),
     ('[[object]]\nmesh = "a.obj"\ncolour = 3\n', "unknown keys ['colour']"),
     ("[[object]\n", "object config"),
+    ('[[object]]\nmesh = "a.obj"\nscale = 0\n', "'scale' must be a number > 0"),
+    ('[[object]]\nmesh = "a.obj"\nscale = "mm"\n', "'scale' must be a number > 0"),
+    ('[[object]]\nmesh = 3\n', "must be paths"),
 ])
 def test_bad_object_config(tmp_path, text, needle):
     path = tmp_path / "objects.toml"

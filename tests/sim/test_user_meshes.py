@@ -161,6 +161,30 @@ def test_a_vhacd_file_of_several_blocks_is_several_convex_parts(world, tmp_path,
     assert _inside_a_part(world, U_GAP_OBJ + [0.0, 0.03, 0.0])              # an arm does
 
 
+def test_a_vhacd_file_given_as_the_mesh_keeps_its_parts(tmp_path):
+    # Defect 7, failure 3, on a real file: the shipped hammer's V-HACD OBJ (9 `o` blocks) under a name
+    # of its own. It was decomposed again by CoACD (4 parts in 11 s, an approximation of the hull of its
+    # blocks) unless it was called collision_*.obj; its 9 blocks are the hammer's convex parts.
+    from scipy.spatial import ConvexHull
+
+    source = REPO / "services" / "sim" / "assets" / "ycb" / "YcbHammer" / "collision_vhacd.obj"
+    path = tmp_path / "hammer.obj"
+    path.write_bytes(source.read_bytes())
+    meshes = MeshObject(mesh=path).spec().meshes
+    parts = [m.vertices_m for k, m in meshes.items() if k.startswith("part")]
+    assert len(parts) == 9
+    # The footprint (area covered seen from above) is the blocks', much less than one hull of them all.
+    lo, hi = np.vstack(parts)[:, :2].min(0), np.vstack(parts)[:, :2].max(0)
+    grid = np.stack(np.meshgrid(*[np.linspace(a, b, 300) for a, b in zip(lo, hi)]), -1).reshape(-1, 2)
+    covered = np.zeros(len(grid), bool)
+    for p in parts:
+        eq = ConvexHull(p[:, :2]).equations
+        covered |= (grid @ eq[:, :2].T + eq[:, 2] <= 1e-9).all(1)
+    footprint_m2 = covered.mean() * np.prod(hi - lo)
+    hull_m2 = ConvexHull(np.vstack(parts)[:, :2]).volume
+    assert footprint_m2 < 0.6 * hull_m2
+
+
 # --- the command lines that take a mesh -----------------------------------------------------------
 
 
