@@ -404,7 +404,7 @@ def is_convex(part: MeshPart, settings: MeshImport = MESH_IMPORT) -> bool:
     if is_degenerate(part.vertices, settings) is not None:
         return False
     edges = np.sort(part.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    _, counts = np.unique(edges, axis=0, return_counts=True)
+    _, counts = np.unique(edges[:, 0] * len(part.vertices) + edges[:, 1], return_counts=True)
     if not (counts == 2).all():
         return False
     try:
