@@ -106,7 +106,7 @@ def test_gltf_nodes_are_placed_by_the_scene_graph_and_turned_z_up(tmp_path):
         assert parts["moved"].vertices[:, 2].min() == pytest.approx(0.0, abs=1e-6)
 
 
-def test_urdf_collision_and_visual_meshes_with_scale_origin_and_joints(tmp_path):
+def test_urdf_collision_and_visual_meshes_with_scale_origin_and_joints(tmp_path, monkeypatch):
     pkg = tmp_path / "my_robot_objects"
     (pkg / "urdf").mkdir(parents=True)
     (pkg / "meshes").mkdir()
@@ -134,9 +134,12 @@ def test_urdf_collision_and_visual_meshes_with_scale_origin_and_joints(tmp_path)
     np.testing.assert_allclose(cap.vertices.min(0), [0.1 - 0.005, -0.01, 0.03 - 0.002], atol=1e-6)  # turned 90 deg
     np.testing.assert_allclose(cap.vertices.max(0), [0.1 + 0.005, 0.01, 0.03 + 0.002], atol=1e-6)
     # package:// is also found through $ROS_PACKAGE_PATH, and a missing one names the URDF and the URI.
-    assert resolve_urdf_path(urdf, "package://my_robot_objects/meshes/box_mm.stl").is_file()
     with pytest.raises(MeshFileError, match=r"thing\.urdf: package://other_pkg/x\.stl not found"):
         resolve_urdf_path(urdf, "package://other_pkg/x.stl")
+    (tmp_path / "ws" / "other_pkg").mkdir(parents=True)
+    (tmp_path / "ws" / "other_pkg" / "x.stl").write_bytes(b"")
+    monkeypatch.setenv("ROS_PACKAGE_PATH", str(tmp_path / "ws"))
+    assert resolve_urdf_path(urdf, "package://other_pkg/x.stl") == tmp_path / "ws" / "other_pkg" / "x.stl"
 
 
 def test_a_millimetre_mesh_is_warned_about_naming_the_scale_option(tmp_path, caplog):
