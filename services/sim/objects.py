@@ -351,13 +351,13 @@ def _mesh_object_geometry(mesh_path: Path, stamp: int | None, scale: float,
     """The visual mesh and the convex collision parts of a user object, in its frame O (footprint
     centre at x = y = 0, lowest point at z = 0), metres."""
     visual = read_mesh_file(mesh_path, scale).joined()
-    why = is_degenerate(visual.vertices)
-    if why is not None:          # MuJoCo refuses even a visual mesh of under 4 vertices
-        raise MeshFileError(f"{mesh_path}: the whole mesh is degenerate, {why}: no usable collision part")
+    if len(visual.vertices) < 4:          # MuJoCo refuses even a visual mesh of under 4 vertices
+        raise MeshFileError(f"{mesh_path}: {len(visual.vertices)} vertices, no solid: no usable collision part")
     parts = _collision_parts(mesh_path, scale, collision)
     if len(visual.faces) > MAX_VISUAL_TRIANGLES:
         visual = _decimated(visual)
-    lo, hi = visual.vertices.min(0), visual.vertices.max(0)
+    everything = np.vstack([visual.vertices, *parts])     # a URDF's visual and collision may differ
+    lo, hi = everything.min(0), everything.max(0)
     shift = -np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]])
     meshes = {"visual": MeshData(visual.vertices + shift, visual.faces)}
     for i, part in enumerate(parts):
@@ -375,7 +375,11 @@ def _collision_parts(mesh_path: Path, scale: float, collision: str | None) -> li
                 pattern = str(cand)
                 break
     if pattern is None:
-        return convex_parts(read_mesh_file(mesh_path, scale, check_size=False), collision_file=False)
+        mesh = read_mesh_file(mesh_path, scale, check_size=False)
+        why = is_degenerate(mesh.joined().vertices)
+        if why is not None:               # a flat sheet: CoACD would make a plate of it
+            raise MeshFileError(f"{mesh_path}: the whole mesh is degenerate, {why}: no usable collision part")
+        return convex_parts(mesh, collision_file=False)
     files = sorted(glob.glob(pattern))
     if not files:
         raise MeshFileError(f"{mesh_path}: no collision files match {pattern!r}")

@@ -13,7 +13,7 @@ import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from services.sim.__main__ import main as sim_cli
 from services.sim.objects import MeshObject
 from services.sim.trial import trial_on_object
-from services.sim.world import SimWorld
+from services.sim.world import TABLE_TOP_Z_M, SimWorld
 from services.vision.known.__main__ import main as known_cli
 from services.vision.known.database import ObjectDatabase
 
@@ -183,6 +183,20 @@ def test_a_vhacd_file_given_as_the_mesh_keeps_its_parts(tmp_path):
     footprint_m2 = covered.mean() * np.prod(hi - lo)
     hull_m2 = ConvexHull(np.vstack(parts)[:, :2]).volume
     assert footprint_m2 < 0.6 * hull_m2
+
+
+def test_a_urdf_with_a_flat_visual_and_a_solid_collision_loads(world, tmp_path):
+    # A visual mesh is only drawn: a flat one (a label, a sheet) compiles beside a solid collision box.
+    (tmp_path / "label.obj").write_text("v 0 0 0.03\nv 0.06 0 0.03\nv 0.06 0.04 0.03\nv 0 0.04 0.03\nf 1 2 3 4\n")
+    (tmp_path / "tag.urdf").write_text(
+        '<robot name="tag"><link name="body">'
+        '<visual><geometry><mesh filename="label.obj"/></geometry></visual>'
+        '<collision><origin xyz="0.03 0.02 0.015"/><geometry><box size="0.06 0.04 0.03"/></geometry></collision>'
+        '</link></robot>')
+    (state,) = world.reset(0, [str(tmp_path / "tag.urdf")])
+    assert world.at_rest and len(_collision_geoms(world)) == 1
+    assert state.bounds_base[0, 2] == pytest.approx(TABLE_TOP_Z_M, abs=0.003)      # the box stands on the table
+    assert state.bounds_base[1, 2] - state.bounds_base[0, 2] == pytest.approx(0.03, abs=0.003)
 
 
 # --- the command lines that take a mesh -----------------------------------------------------------
