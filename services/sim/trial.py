@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from schemas.driver import ArmState
 from schemas.errors import CallTimeout, Unsafe
+from services.core.arm import ArmDescription
 from services.core.execution import execute_grasp
 from services.core.gripper import GRIPPER
 from services.sim.driver import SimArmDriver
@@ -161,6 +162,33 @@ def run_trial(world: SimWorld, T_base_gripper: np.ndarray | None = None, width_m
     return TrialResult(**common, success=success, slip_m=slip, turn_rad=turn, observed_unstable=bool(unstable),
                        observed_success=bool(success and not unstable), sim_s=world.time_s - sim0,
                        wall_s=time.perf_counter() - wall0)
+
+
+#: The named causes of a failed trial, in the order :func:`failure_reason` tests them.
+COLLISION = "collision"                    # the execution stopped short: a protective stop or held off its target
+CLOSED_ON_NOTHING = "closed_on_nothing"    # the fingers met each other: the object was not between them
+DROPPED_IN_LIFT = "dropped_in_lift"        # closed on the object, but it was not held after the 3 s lift
+SLIPPED_IN_HAND = "slipped_in_hand"        # held, but it slid in the hand by more than TrialConfig.slip_limit_m
+TURNED_IN_HAND = "turned_in_hand"          # held, but it turned in the hand by more than TrialConfig.turn_limit_rad
+FAILURE_REASONS = (COLLISION, CLOSED_ON_NOTHING, DROPPED_IN_LIFT, SLIPPED_IN_HAND, TURNED_IN_HAND)
+
+
+def failure_reason(result: TrialResult, cfg: TrialConfig = TrialConfig(),
+                   arm: ArmDescription = ArmDescription()) -> str | None:
+    """Why a trial is not an observed success (one of FAILURE_REASONS), or None when it held steadily.
+
+    A measured success that slipped or turned in the hand counts as a failure, as the dissertation's
+    observed failures (Fig. 8.12) do; ``cfg`` and ``arm`` must be those the trial ran with.
+    """
+    if result.observed_success:
+        return None
+    if result.collision:
+        return COLLISION
+    if result.width_after_close_m <= arm.holding_min_width_m:
+        return CLOSED_ON_NOTHING
+    if not result.success:
+        return DROPPED_IN_LIFT
+    return SLIPPED_IN_HAND if result.slip_m > cfg.slip_limit_m else TURNED_IN_HAND
 
 
 def pose_from_xyz_xyzw(values: Iterable[float]) -> np.ndarray:

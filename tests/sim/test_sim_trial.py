@@ -134,3 +134,27 @@ def test_cli_batch_writes_csv_and_json(tmp_path, capsys):
     assert len(doc["trials"]) == 4 and set(doc["summary"]) == {"box_small", "golf_ball"}
     assert doc["config"]["lift_total_s"] == TrialConfig().lift_total_s
     assert doc["arm"]["approach_speed_mps"] == ArmDescription().approach_speed_mps
+
+
+def test_failure_reason_names_the_cause_of_each_trial_outcome(world):
+    from dataclasses import replace
+
+    from services.sim.trial import (CLOSED_ON_NOTHING, COLLISION, DROPPED_IN_LIFT, SLIPPED_IN_HAND,
+                                    TURNED_IN_HAND, failure_reason)
+
+    (box,) = world.reset(0, ["box_cube"], placement="center")
+    held = run_trial(world, top_down_grasp(box))
+    assert held.observed_success and failure_reason(held) is None
+    (box,) = world.reset(0, ["box_cube"], placement="center")
+    beside = run_trial(world, _shifted(top_down_grasp(box), dy_G=0.12))      # 12 cm beside the box: air
+    assert not beside.success and failure_reason(beside) == CLOSED_ON_NOTHING
+    (box,) = world.reset(0, ["box_cube"], placement="center")
+    pressed = run_trial(world, top_down_grasp(box), width_m=0.02)             # opened 2 cm: the fingers land on top
+    assert pressed.collision and failure_reason(pressed) == COLLISION
+    # The outcome fields alone decide, in the order collision, nothing, dropped, slipped, turned.
+    cfg = TrialConfig()
+    assert failure_reason(replace(held, success=False, observed_success=False)) == DROPPED_IN_LIFT
+    assert failure_reason(replace(held, observed_success=False, observed_unstable=True,
+                                  slip_m=2 * cfg.slip_limit_m)) == SLIPPED_IN_HAND
+    assert failure_reason(replace(held, observed_success=False, observed_unstable=True, slip_m=0.0,
+                                  turn_rad=2 * cfg.turn_limit_rad)) == TURNED_IN_HAND
