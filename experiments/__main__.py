@@ -10,7 +10,9 @@ from pathlib import Path
 from experiments.report import EvalSettings, write_report
 
 #: The experiments in report order: module name in experiments/ -> what it re-runs.
-EXPERIMENTS = {}
+EXPERIMENTS = {
+    "score_vs_physics": "Fig. 8.2: random top-down grasps binned by score vs held and movement; scorers side by side; calibration",
+}
 
 DEFAULT_OUT = Path(__file__).parent / "results"
 
@@ -22,8 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     p.add_argument("--only", nargs="+", choices=sorted(EXPERIMENTS), default=None)
     p.add_argument("--object", action="append", default=[], help="an extra object: library name or mesh file")
+    p.add_argument("--workers", type=int, default=0, help="trial processes (default: up to 2)")
     args = p.parse_args(argv)
-    settings = EvalSettings(seed=args.seed, quick=args.quick, objects=tuple(args.object))
+    settings = EvalSettings(seed=args.seed, quick=args.quick, objects=tuple(args.object), workers=args.workers)
     sections = []
     t0 = time.time()
     for name in args.only or EXPERIMENTS:
