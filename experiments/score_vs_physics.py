@@ -437,4 +437,4 @@ def _finger_width(scenes: list[dict]) -> float:
 def _json(obj) -> str:
     import json
 
-    return json.dumps(obj, indent=1, default=float) + "\n"
+    return json.dumps(obj, default=float) + "\n"
