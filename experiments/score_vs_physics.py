@@ -167,6 +167,9 @@ def scene_trials(job: tuple[str, int, int]) -> dict:
     selected = select_at_pixel(_WORKER["segmenter"].segment_at(frame, click), click)
     perceived = None if selected is None else from_cloud(T_plane, frame.points_base(selected.mask))
     out["segmentation_iou"] = None if selected is None else float((selected.mask & obj_px).sum() / (selected.mask | obj_px).sum())
+    import open3d as o3d
+
+    o3d.utility.random.seed(scene_seed)                    # the detector's RANSAC, as far as open3d allows
     detections = [(frame.T_base_cam @ c.T_cam_gripper, c.score) for c in _WORKER["detector"].detect(frame, click)]
 
     # The pool, scored on the truth silhouette; per_bin poses drawn from each score bin.
@@ -279,8 +282,10 @@ def analyse(scenes: list[dict], cfg: Fig82Config, seed: int) -> dict:
                             "trial_spearman": spearman(score[sel], held[sel]),
                             "held_rate_per_bin": bins(score_bin(score[sel]), score[sel], held[sel], movement[sel]).held_rate.tolist()}
     reasons: dict[str, int] = {}
-    for t in trials:
+    reasons_per_bin: dict[str, list[int]] = {}
+    for t, b in zip(trials, score_bin(score)):
         reasons[str(t["reason"])] = reasons.get(str(t["reason"]), 0) + 1
+        reasons_per_bin.setdefault(str(t["reason"]), [0] * N_SCORE_BINS)[b] += 1
     moves = {k: _column(trials, k) for k in ("translation_m", "rotation_rad", "tilt_m")}
     return {
         "trials": len(trials), "held": int(held.sum()), "objects": objects,
@@ -294,7 +299,7 @@ def analyse(scenes: list[dict], cfg: Fig82Config, seed: int) -> dict:
         "bins_perception": {"count": b_perc.count.tolist(), "held_rate": b_perc.held_rate.tolist(),
                             "movement_held": b_perc.movement.tolist()},
         "movement_spearman_held_by_measure": {k: spearman(score[held], v[held]) for k, v in moves.items()},
-        "per_object": per_object, "failure_reasons": reasons,
+        "per_object": per_object, "failure_reasons": reasons, "failure_reasons_per_bin": reasons_per_bin,
     }
 
 
@@ -362,6 +367,11 @@ def markdown(numbers: dict, cfg: Fig82Config, figure: Path, calibration: dict | 
         f"{_ci(ours['movement_spearman_held_ci95'])} | <= -0.80 |",
         f"| AUC (score predicting held) | {_fmt(ours['auc'])} | {_ci(ours['auc_ci95'])} | |",
         "",
+        "For scale: with grasps spread evenly over the bins, a score that *is* the probability of holding "
+        "(held ~ Bernoulli(score)) has a per-trial Spearman of about 0.58 (the correlation of U and "
+        "Bernoulli(U), U uniform: (1/12) / (sqrt(1/12) / 2) = 0.577); 0.80 needs outcomes that switch "
+        "almost deterministically with the score. The bin Spearman and the AUC do not have this ceiling.",
+        "",
         "Per score bin (truth silhouette):",
         "",
         "| bin | " + " | ".join(f"{b / 10:.1f}" for b in range(N_SCORE_BINS)) + " |",
@@ -388,9 +398,11 @@ def markdown(numbers: dict, cfg: Fig82Config, figure: Path, calibration: dict | 
         lines.append(f"| {name} | {m['trials']} | {_fmt(m['trial_spearman'])} {_ci(m['trial_spearman_ci95'])} | "
                      f"{_fmt(m['bin_spearman'])} | {_fmt(m['auc'])} {_ci(m['auc_ci95'])} | "
                      f"{_fmt(m['movement_spearman_held'])} {_ci(m['movement_spearman_held_ci95'])} |")
-    lines += ["", "### Failure reasons (`services/sim/trial.py: failure_reason`)", "", "| cause | trials |", "|---|---|"]
+    lines += ["", "### Failure reasons (`services/sim/trial.py: failure_reason`)", "",
+              "| cause | trials | per score bin 0.0 ... 0.9 (truth) |", "|---|---|---|"]
     for k, v in sorted(numbers["failure_reasons"].items(), key=lambda kv: -kv[1]):
-        lines.append(f"| {'held' if k == 'None' else k} | {v} |")
+        per_bin = " ".join(str(c) for c in numbers["failure_reasons_per_bin"][k])
+        lines.append(f"| {'held' if k == 'None' else k} | {v} | {per_bin} |")
     lines += ["", "### Per object", "", "| object | trials | held | Spearman per trial |", "|---|---|---|---|"]
     for name, o in numbers["per_object"].items():
         lines.append(f"| {name} | {o['trials']} | {o['held']} | {_fmt(o['trial_spearman'])} |")

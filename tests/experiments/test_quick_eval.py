@@ -31,5 +31,12 @@ def test_quick_eval_writes_the_report_plots_and_computed_numbers(tmp_path):
         assert lo <= hi
     assert sum(numbers["bins_truth"]["count"]) == numbers["trials"]
     assert sum(numbers["failure_reasons"].values()) == numbers["trials"]
+    assert sum(map(sum, numbers["failure_reasons_per_bin"].values())) == numbers["trials"]
+    assert numbers["failure_reasons"].get("None", 0) == sum(t["observed_success"] for t in _trials(tmp_path))
     assert math.isfinite(numbers["scorers"]["Ferrari-Canny epsilon (truth)"]["trial_spearman"])
     assert math.isfinite(numbers["calibration"]["held_out_trial_spearman_after"])
+
+
+def _trials(out_dir: Path) -> list[dict]:
+    scenes = json.loads((out_dir / "score_vs_physics_trials.json").read_text())
+    return [t for s in scenes for t in s["trials"] if "unreachable" not in t]
