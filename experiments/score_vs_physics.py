@@ -271,6 +271,8 @@ def analyse(scenes: list[dict], cfg: Fig82Config, seed: int) -> dict:
         metrics["ours on the detector's matched poses"] = scorer_metrics(s, held, movement, rng, cfg.bootstrap, False)
     score = scorers["ours (truth silhouette)"][0]
     b_truth = bins(score_bin(score), score, held, movement)
+    by_measure = {k: bins(score_bin(score), score, held, _column(trials, k) * scale).movement.tolist()
+                  for k, scale in (("translation_m", 1e3), ("rotation_rad", np.degrees(1.0)), ("tilt_m", 1e3))}
     sp = scorers["ours (perception silhouette)"][0]
     okp = np.isfinite(sp)
     b_perc = bins(score_bin(sp[okp]), sp[okp], held[okp], movement[okp])
@@ -295,7 +297,8 @@ def analyse(scenes: list[dict], cfg: Fig82Config, seed: int) -> dict:
         "segmentation_iou_mean": float(np.mean([s["segmentation_iou"] for s in scenes if s.get("segmentation_iou") is not None] or [np.nan])),
         "scorers": metrics,
         "bins_truth": {"count": b_truth.count.tolist(), "held_rate": b_truth.held_rate.tolist(),
-                       "movement_held": b_truth.movement.tolist()},
+                       "movement_held": b_truth.movement.tolist(), "translation_mm_held": by_measure["translation_m"],
+                       "rotation_deg_held": by_measure["rotation_rad"], "tilt_mm_held": by_measure["tilt_m"]},
         "bins_perception": {"count": b_perc.count.tolist(), "held_rate": b_perc.held_rate.tolist(),
                             "movement_held": b_perc.movement.tolist()},
         "movement_spearman_held_by_measure": {k: spearman(score[held], v[held]) for k, v in moves.items()},
@@ -379,6 +382,9 @@ def markdown(numbers: dict, cfg: Fig82Config, figure: Path, calibration: dict | 
         "| trials | " + " | ".join(str(c) for c in numbers["bins_truth"]["count"]) + " |",
         "| held rate | " + " | ".join(_fmt(x, 2) for x in numbers["bins_truth"]["held_rate"]) + " |",
         "| movement (held) | " + " | ".join(_fmt(x, 2) for x in numbers["bins_truth"]["movement_held"]) + " |",
+        "| translation mm (held) | " + " | ".join(_fmt(x, 1) for x in numbers["bins_truth"]["translation_mm_held"]) + " |",
+        "| rotation deg (held) | " + " | ".join(_fmt(x, 1) for x in numbers["bins_truth"]["rotation_deg_held"]) + " |",
+        "| tilt mm (held) | " + " | ".join(_fmt(x, 1) for x in numbers["bins_truth"]["tilt_mm_held"]) + " |",
         "| held rate, perception | " + " | ".join(_fmt(x, 2) for x in numbers["bins_perception"]["held_rate"]) + " |",
         "",
         "Score vs each movement over the held grasps (Spearman): "
@@ -424,21 +430,26 @@ def markdown(numbers: dict, cfg: Fig82Config, figure: Path, calibration: dict | 
 
 
 def run(settings: EvalSettings, out_dir: Path, cfg: Fig82Config | None = None, workers: int | None = None) -> Section:
-    from experiments.calibration import calibrate
-
     cfg = cfg or (QUICK_CONFIG if settings.quick else Fig82Config())
     names, user = object_set(settings)
     jobs = [(name, settings.seed * 1000 + i, settings.seed) for name in names for i in range(cfg.scenes_per_object)]
     scenes = run_jobs(scene_trials, jobs, initializer=_init_worker, initargs=(user, cfg),
                       workers=workers or settings.workers or default_workers(), desc="Fig. 8.2 scenes")
     out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "score_vs_physics_trials.json").write_text(_json(scenes))
+    return section(scenes, cfg, settings, out_dir)
+
+
+def section(scenes: list[dict], cfg: Fig82Config, settings: EvalSettings, out_dir: Path) -> Section:
+    """The report's section from the scenes' trials (also from a saved score_vs_physics_trials.json)."""
+    from experiments.calibration import calibrate
+
     numbers = analyse(scenes, cfg, settings.seed)
     trials = [dict(t, object=s["object"]) for s in scenes for t in s["trials"] if "unreachable" not in t]
     calibration = calibrate(trials, seed=settings.seed, finger_width_px=_finger_width(scenes)) if trials else None
     if calibration is not None:
         numbers["calibration"] = calibration
     figure = plot_fig82(numbers, trials, out_dir)
-    (out_dir / "score_vs_physics_trials.json").write_text(_json(scenes))
     return Section(TITLE, markdown(numbers, cfg, figure, calibration), numbers, [figure])
 
 
