@@ -63,6 +63,14 @@ class Gripper2F85:
     [choice: = -z_gr1 of diss. 6.1.1, so the grasp region starts at the palm]."""
     fingertip_z_m: float = 0.040
     """g_fz: z of the fingertips in G [choice: = z_gr2 of diss. 6.1.1, so the grasp region ends at the tips]."""
+    min_pinched_wall_m: float = 0.015
+    """The narrowest the pads may close on a wall with one finger inside the object's opening (a cup's
+    or a bowl's rim), the finger pad's reach on a wall [choice: 1.5 finger thicknesses g_fw]. The
+    straight 22 mm pads meet a curved wall at the wall's thickness plus its sagitta over the pad
+    (1.8 mm on a 35 mm cup): 3 mm cups and 5 mm mugs close at 8-12 mm between the pads as the
+    refinement's silhouettes measure them, and such a pinch tilts and drags an object whose mass hangs
+    off to one side (issue 13, defect 6: tilt 0.2 -> 5.1 mm); a bowl's flaring rim closes at 20 mm
+    and more and may be pinched."""
 
     # --- grasp region and refinement ROIs (dissertation values) -------------------------------
     grasp_region_width_m: float = 0.085

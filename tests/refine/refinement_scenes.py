@@ -57,11 +57,12 @@ def upright_box_side(yaw_deg: float, seed: int = 0) -> Case:
     return Case(obj, _with_table(obj, rng), T, np.array([1.0, 0.0, 0.0]))
 
 
-def upright_cylinder_side(offset_m: float = 0.0, seed: int = 0) -> Case:
-    """A standing cylinder (a bottle) grasped from the side at mid-height."""
+def upright_cylinder_side(offset_m: float = 0.0, seed: int = 0, radius_m: float = 0.033) -> Case:
+    """A standing cylinder (a bottle; axis at x = 0.5, y = 0) grasped from the side at mid-height,
+    approaching along base +x."""
     rng = np.random.default_rng(seed)
-    obj = S.cylinder(0.033, 0.12, S.pose((0.5, 0.0, 0.06)), rng)
-    T = S.side((0.5 - 0.033 + 0.003 - G.contact_center_z_m, offset_m, 0.06))
+    obj = S.cylinder(radius_m, 0.12, S.pose((0.5, 0.0, 0.06)), rng)
+    T = S.side((0.5 - radius_m + 0.003 - G.contact_center_z_m, offset_m, 0.06))
     return Case(obj, _with_table(obj, rng), T, np.array([1.0, 0.0, 0.0]))
 
 
@@ -93,3 +94,25 @@ def line_angle_deg(u, v) -> float:
     """Angle between two lines (direction sign ignored), degrees in [0, 90]."""
     a = angle_deg(u, v)
     return min(a, 180.0 - a)
+
+
+def cup_on_table(seed: int = 0, radius_m: float = 0.037, wall_m: float = 0.003, height_m: float = 0.09,
+                 centre_xy=(0.5, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """(object cloud, scene cloud) of an open cup standing on the table: outer and inner wall, rim
+    and the bottom inside, as a two-view fused cloud from above sees it."""
+    rng = np.random.default_rng(seed)
+    mid = S.pose((*centre_xy, height_m / 2))
+
+    def wall(r):  # the side only: drop the caps that S.cylinder adds
+        pts = S.cylinder(r, height_m, mid, rng, noise_m=0.0)
+        return pts[np.abs(np.hypot(*(pts[:, :2] - centre_xy).T) - r) < 1e-9]
+
+    n = int(S.DENSITY_PER_M2 * np.pi * (radius_m**2 - (radius_m - wall_m) ** 2))
+    a, rr = rng.uniform(0, 2 * np.pi, n), np.sqrt(rng.uniform((radius_m - wall_m) ** 2, radius_m**2, n))
+    rim = np.column_stack([centre_xy[0] + rr * np.cos(a), centre_xy[1] + rr * np.sin(a), np.full(n, height_m)])
+    m = int(S.DENSITY_PER_M2 * np.pi * (radius_m - wall_m) ** 2)
+    a, rr = rng.uniform(0, 2 * np.pi, m), (radius_m - wall_m) * np.sqrt(rng.uniform(0, 1, m))
+    bottom = np.column_stack([centre_xy[0] + rr * np.cos(a), centre_xy[1] + rr * np.sin(a), np.full(m, 0.004)])
+    obj = np.concatenate([wall(radius_m), wall(radius_m - wall_m), rim, bottom])
+    obj = obj + rng.normal(0.0, S.NOISE_M, obj.shape)
+    return obj, _with_table(obj, rng)

@@ -8,11 +8,13 @@ from services.refine.refinement import synthetic as S
 from services.refine.refinement.depth import refine_depth
 from services.refine.refinement.params import DEFAULT_PARAMS
 
-from tests.refine.refinement_scenes import G, box_top_down, fingertip_z, palm_z
+from tests.refine.refinement_scenes import G, box_top_down, fingertip_z, palm_z, upright_cylinder_side
 
 DEPTH_CLEARANCE_M = DEFAULT_PARAMS.depth_clearance_m
 
 NOISE = 4 * S.NOISE_M  # the nearest of a few thousand noisy points lies up to about 4 sigma out
+MIDDLE_MARGIN_M = DEFAULT_PARAMS.middle_margin_m
+NARROW = (0.04, 0.05, 0.05)  # a box 40 mm across the fingers: d_gd passes its middle by 10 mm
 
 
 def test_the_equations_on_exact_points():
@@ -33,7 +35,8 @@ def test_the_equations_on_exact_points():
 
 
 def test_a_too_shallow_grasp_is_deepened_to_d_gd():
-    case = box_top_down(tips_below_top_m=-0.02)  # fingertips 20 mm above the top
+    # 40 mm across the fingers: d_gd (30 mm) reaches past the middle (20 mm) by more than the margin
+    case = box_top_down(size=NARROW, tips_below_top_m=-0.02)  # fingertips 20 mm above the top
     r = refine_depth(case.T, case.obj, case.scene)
     top = case.obj[:, 2].max()
     assert r.dz_m == pytest.approx(0.02 + G.desired_grasp_depth_m, abs=NOISE)
@@ -42,7 +45,7 @@ def test_a_too_shallow_grasp_is_deepened_to_d_gd():
 
 
 def test_a_grasp_whose_palm_would_hit_the_object_is_raised():
-    case = box_top_down(size=(0.06, 0.05, 0.12), tips_below_top_m=G.finger_length_m + 0.01)  # palm 10 mm inside
+    case = box_top_down(size=(*NARROW[:2], 0.12), tips_below_top_m=G.finger_length_m + 0.01)  # palm 10 mm inside
     top = case.obj[:, 2].max()
     assert palm_z(case.T) < top
     r = refine_depth(case.T, case.obj, case.scene)
@@ -81,3 +84,26 @@ def test_no_object_ahead_keeps_the_depth():
     r = refine_depth(T, case.obj, case.scene)
     assert r.no_depth_data and r.dz_m == 0.0
     np.testing.assert_array_equal(r.T_base_grasp, T)
+
+
+@pytest.mark.parametrize("radius", [0.025, 0.033, 0.036])
+def test_a_side_grasp_of_a_cylinder_reaches_past_its_axis(radius):
+    # d_gd alone stopped the fingertips 3-6 mm short of a can's axis (d36a15a): the closing squeezed
+    # the can out of the hand. The fingertips now pass the middle of the section by the margin.
+    case = upright_cylinder_side(radius_m=radius)
+    r = refine_depth(case.T, case.obj, case.scene)
+    axis_x = 0.5
+    tip_x = (r.T_base_grasp @ (0.0, 0.0, G.fingertip_z_m, 1.0))[0]
+    assert r.section_width_m == pytest.approx(2 * radius, abs=0.004)
+    assert tip_x - axis_x == pytest.approx(MIDDLE_MARGIN_M, abs=0.003)
+    assert tip_x - axis_x > 0.006
+    assert not r.limited
+
+
+def test_a_wide_box_from_above_is_grasped_past_its_middle_down_to_the_table():
+    # 70 mm across the fingers, 30 mm tall: the middle is 35 mm down, so the table stops the tips
+    obj, scene = S.box_on_table(seed=4, size_m=(0.07, 0.04, 0.03))
+    T = S.top_down((0.5, 0.0, 0.03 + G.fingertip_z_m))
+    r = refine_depth(T, obj, scene)
+    assert r.grasp_depth_m == pytest.approx(0.035 + MIDDLE_MARGIN_M, abs=0.003)
+    assert r.limited and fingertip_z(r.T_base_grasp) < 0.01

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 from services.refine.refinement import (
     STAGES,
     CameraMask,
+    KeptInitial,
     RefinementInputError,
     RefinementWarning,
     collision_points,
@@ -23,6 +24,7 @@ from tests.refine.refinement_scenes import (
     G,
     angle_deg,
     box_top_down,
+    cup_on_table,
     fingertip_z,
     line_angle_deg,
     lying_can,
@@ -72,7 +74,7 @@ def test_a_cylinder_side_grasp_gets_its_yaw_aligned():
 
 
 def test_a_too_shallow_grasp_is_deepened():
-    case = box_top_down(tips_below_top_m=-0.02)
+    case = box_top_down(size=(0.04, 0.05, 0.05), tips_below_top_m=-0.02)  # d_gd passes its middle
     r = refine_grasp(case.T, case.obj, case.scene)
     top = case.obj[:, 2].max()
     assert fingertip_z(r.T_base_refined) == pytest.approx(top - G.desired_grasp_depth_m, abs=0.003)
@@ -82,7 +84,7 @@ def test_a_too_shallow_grasp_is_deepened():
 
 
 def test_a_grasp_whose_palm_would_hit_the_object_is_raised():
-    case = box_top_down(size=(0.06, 0.05, 0.12), tips_below_top_m=G.finger_length_m + 0.01)
+    case = box_top_down(size=(0.04, 0.05, 0.12), tips_below_top_m=G.finger_length_m + 0.01)
     top = case.obj[:, 2].max()
     assert collision_points(case.T, case.obj) > 0
     r = refine_grasp(case.T, case.obj, case.scene)
@@ -320,3 +322,67 @@ def test_the_approach_sweep_counts_what_the_gripper_passes_on_its_way_in():
     assert swept.collision_points == 20 and W.COLLISION in swept.warnings   # no stage's approach is clear
     with pytest.raises(RefinementInputError, match="approach_sweep_m"):
         refine_grasp(T, case.obj, scene, approach_sweep_m=-0.1)
+
+
+# --- issue 13: unusable data keeps the initial grasp (defect 5), cups are grasped whole (defect 6) --
+@pytest.mark.parametrize("n_points", [54, 99])
+def test_a_fragment_of_an_object_keeps_the_initial_grasp_and_says_why(n_points):
+    # d36a15a moved such grasps by up to 7 cm, onto nothing (no_surface_data, shallow_grasp, ...)
+    case = box_top_down(size=(0.04, 0.05, 0.05), tips_below_top_m=0.02)
+    fragment = case.obj[np.random.default_rng(0).choice(len(case.obj), n_points, replace=False)]
+    r = refine_grasp(case.T, fragment, case.scene)
+    assert r.kept_initial == KeptInitial.TOO_FEW_OBJECT_POINTS
+    np.testing.assert_array_equal(r.T_base_refined, case.T)
+    assert all(np.array_equal(T, case.T) for T in r.stage_poses.values())
+    assert json.loads(json.dumps(r.to_dict(), allow_nan=False))["kept_initial"] == "too_few_object_points"
+
+
+def test_a_cloud_that_shows_nothing_around_the_grasp_keeps_it():
+    # The object's far end only (a 54-point patch was what the issue saw): enough points, none where
+    # sec. 6.1 looks for the approach and contact surfaces.
+    case = box_top_down(size=(0.04, 0.2, 0.05), tips_below_top_m=0.02)
+    far_end = case.obj[case.obj[:, 1] > 0.07]
+    assert len(far_end) >= DEFAULT_PARAMS.min_refinable_points
+    r = refine_grasp(case.T, far_end, case.scene)
+    assert r.kept_initial == KeptInitial.NO_SURFACE_DATA and W.NO_SURFACE_DATA in r.warnings
+    np.testing.assert_array_equal(r.T_base_refined, case.T)
+    assert r.quality_after == r.quality_before
+
+
+def test_a_well_seen_object_is_refined_not_kept():
+    case = box_top_down(yaw_deg=12, grasp_xy=(0.51, 0.006), tips_below_top_m=0.0)
+    r = refine_grasp(case.T, case.obj, case.scene)
+    assert r.kept_initial is None and r.to_dict()["kept_initial"] is None
+
+
+@pytest.mark.parametrize("offset, roll_deg", [((0.02, 0.0), 0), ((0.02, 0.0), 90), ((0.015, 0.015), 40),
+                                              ((-0.025, 0.0), 0), ((0.0, -0.025), 40), ((0.0, 0.02), 0)])
+def test_a_cup_is_grasped_across_not_pinched_by_its_wall(offset, roll_deg):
+    # d36a15a refined every one of these onto the 3 mm wall (centre 35 mm off the cup's axis, one
+    # finger inside the cup): the pinch tilted and dragged the cup in the simulated world.
+    obj, scene = cup_on_table(radius_m=0.037, wall_m=0.003)
+    r_ = np.radians(roll_deg)
+    T = S.top_down((0.5 + offset[0], offset[1], 0.09 - 0.02 + G.fingertip_z_m), closing_xy=(np.cos(r_), np.sin(r_)))
+    r = refine_grasp(T, obj, scene)
+    assert np.hypot(*(r.T_base_refined[:2, 3] - (0.5, 0.0))) < 0.006      # across the cup, centred
+    assert _score(r.quality_after) > SCORE_THRESHOLD and r.collision_points == 0
+
+
+def test_a_wall_pinch_is_told_from_a_thin_part_with_room_on_both_sides():
+    from services.refine.refinement.finetune import evaluate, opening, wall_pinches
+    from services.refine.refinement.silhouette import Silhouette
+
+    ring = np.zeros((241, 241), bool)
+    v, u = np.mgrid[:241, :241]
+    radius = np.hypot(u - 120, v - 120)
+    ring[(radius >= 40) & (radius <= 52)] = True                   # a 10 mm wall (0.81 mm pixels), 85 mm across
+    bar = np.zeros_like(ring)
+    bar[:, 114:127] = True                                         # a 10 mm bar, free on both sides
+    px = 0.5 / 615.0
+    T = np.eye(4)
+    assert 13 * px < G.min_pinched_wall_m
+    on_wall, on_bar, across = [[166.0, 120.0, 0.0]], [[120.0, 120.0, 0.0]], [[120.0, 120.0, 0.0]]
+    for mask, pose, expected in ((ring, on_wall, True), (bar, on_bar, False), (ring, across, False)):
+        sil = Silhouette(mask, T, px, "cloud")
+        q = evaluate(sil, np.array(pose))
+        assert bool(wall_pinches(sil, q, opening(sil))[0]) is expected

@@ -17,16 +17,26 @@ above the threshold. Algorithm 6.2 starts from "best score := 0", so it could re
 than its input; here [choice] the input pose goes through the same near-point search and sets the
 starting best, so the stage never lowers the score. The skeleton points are scored in a few
 vectorized batches (``RefinementParams.skeleton_chunks``); the visiting order and stopping rule are those of the loop.
+
+Wall pinches [choice]: a pose that closes on less than ``Gripper2F85.min_pinched_wall_m`` with a finger
+inside the object's opening (a hole of the silhouette: the inside of a cup seen from above) scores
+0 here, as a collision does. Chapter 3's measure sees a thin wall as an ideal bar (flat, parallel,
+centred: 0.99), and Algorithm 6.2 walked from a cup's centre onto its rim: 4.7 mm closed, the cup
+tilted and dragged (issue 13, defect 6). A thin part with free space on both sides (a spoon's
+handle) is no wall and keeps its score. For the same reason the skeleton points are those of the
+silhouette with its openings filled: a ring's skeleton runs along its wall, where every pose is
+such a pinch; the filled ring's is its centre, where the fingers close across the whole cup.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from services.core.gripper import GRIPPER, Gripper2F85
-from services.refine.quality import FEATURE_NAMES, QualityBatch, evaluate_batch
+from services.refine.quality import FEATURE_NAMES, LEFT, RIGHT, QualityBatch, evaluate_batch
 
 from .geometry import planar
 from .params import DEFAULT_PARAMS, SKELETON_DIRECTION_RADIUS_PX, RefinementParams
@@ -111,18 +121,51 @@ def pose_in_plane(silhouette: Silhouette, T_base_grasp: np.ndarray) -> np.ndarra
     return np.array([xy[0], xy[1], np.arctan2(x_axis[1], x_axis[0])])
 
 
+def opening(silhouette: Silhouette) -> np.ndarray:
+    """(H, W) bool: the silhouette's holes, background enclosed by the object (a cup's inside)."""
+    mask = np.asarray(silhouette.mask, bool)
+    return ndimage.binary_fill_holes(mask) & ~mask
+
+
+def wall_pinches(silhouette: Silhouette, q: QualityBatch, opening_px: np.ndarray,
+                 gripper: Gripper2F85 = GRIPPER) -> np.ndarray:
+    """(N,) bool: the pose closes on a wall thinner than ``gripper.min_pinched_wall_m`` (the closed
+    width between the two fingers' outermost grasp points) with a finger, just outside its grasp
+    point on the closing line, inside ``opening_px`` (the silhouette's holes, :func:`opening`)."""
+    gd = q.grasp_distance_px   # fmin / fmax skip NaN (lines without a grasp point); all NaN: NaN
+    left, right = np.fmin.reduce(gd[:, LEFT], axis=1), np.fmax.reduce(gd[:, RIGHT], axis=1)
+    with np.errstate(invalid="ignore"):
+        thin = (right - left) * silhouette.pixel_m < gripper.min_pinched_wall_m   # False where NaN
+    half_finger_px = gripper.finger_thickness_m / silhouette.pixel_m / 2
+    h, w = opening_px.shape
+    c, s = np.cos(q.poses[:, 2]), np.sin(q.poses[:, 2])
+    inside = np.zeros(len(q), bool)
+    for x in (left - half_finger_px, right + half_finger_px):   # each finger's middle, on the centre line
+        u = np.rint(q.poses[:, 0] + np.nan_to_num(x) * c).astype(np.intp)
+        v = np.rint(q.poses[:, 1] + np.nan_to_num(x) * s).astype(np.intp)
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        inside[ok] |= opening_px[v[ok], u[ok]]
+    return thin & inside
+
+
+def scores(silhouette: Silhouette, q: QualityBatch, opening_px: np.ndarray, gripper: Gripper2F85) -> np.ndarray:
+    """(N,) the chapter-3 score of each pose, 0 for a wall pinch (:func:`wall_pinches`)."""
+    return np.where(wall_pinches(silhouette, q, opening_px, gripper), 0.0, q.score)
+
+
 def _best_near(silhouette: Silhouette, seeds_px: np.ndarray, gripper: Gripper2F85,
-               params: RefinementParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               params: RefinementParams, opening_px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per seed pose, the best pose met while moving it by its translation and rotation
-    predictors, its score, and the seed's own score."""
+    predictors, its score (:func:`scores`), and the seed's own score."""
     poses = np.array(seeds_px, dtype=np.float64)
     best, best_score = poses.copy(), np.full(len(poses), -1.0)
     for round_ in range(params.near_point_rounds + 1):
         q = evaluate(silhouette, poses, gripper, params)
+        score = scores(silhouette, q, opening_px, gripper)
         if round_ == 0:
-            seed_score = q.score.copy()
-        better = q.score > best_score
-        best[better], best_score[better] = q.poses[better], q.score[better]
+            seed_score = score.copy()
+        better = score > best_score
+        best[better], best_score[better] = q.poses[better], score[better]
         if round_ == params.near_point_rounds:
             break
         scored = ~q.collision & ~q.missing
@@ -158,28 +201,29 @@ def finetune(silhouette: Silhouette, gripper: Gripper2F85 = GRIPPER,
     threshold, chunks = params.score_threshold, params.skeleton_chunks
     centre = silhouette.centre_px
     start = np.array([[centre[0], centre[1], 0.0]])  # the input pose
-    input_score = float(evaluate(silhouette, start, gripper, params).score[0])
+    opening_px = opening(silhouette)
+    input_score = float(scores(silhouette, evaluate(silhouette, start, gripper, params), opening_px, gripper)[0])
     if input_score > threshold:  # Fig. 6.12: only a pose below the threshold is adjusted
         return FinetuneResult(silhouette.T_base_plane.copy(), (float(centre[0]), float(centre[1]), 0.0),
                               input_score, input_score, 0, 0, True, False)
 
-    skeleton = skeleton_points(silhouette)
+    skeleton = skeleton_points(replace(silhouette, mask=silhouette.mask | opening_px))
     skeleton = skeleton[np.argsort(np.hypot(*(skeleton - centre).T), kind="stable")]  # line 1
 
     def skeleton_seeds(points):  # two rolls per point: the pose's own and across the skeleton
         rolls = np.column_stack([np.zeros(len(points)), _across_skeleton(skeleton, points)])
         return np.column_stack([np.repeat(points, 2, axis=0), rolls.ravel()])
 
-    def per_point(poses, scores):  # the better of each point's two rolls
-        pick = np.argmax(scores.reshape(-1, 2), axis=1)
+    def per_point(poses, score):  # the better of each point's two rolls
+        pick = np.argmax(score.reshape(-1, 2), axis=1)
         at = np.arange(len(pick))
-        return poses.reshape(-1, 2, 3)[at, pick], scores.reshape(-1, 2)[at, pick]
+        return poses.reshape(-1, 2, 3)[at, pick], score.reshape(-1, 2)[at, pick]
 
     # The input pose's own near-point search and the first batch of skeleton points together.
     first = skeleton[:chunks[0]]
-    poses, scores, _ = _best_near(silhouette, np.vstack([start, skeleton_seeds(first)]), gripper, params)
-    best_pose, best_score = poses[0], float(scores[0])
-    batches = [per_point(poses[1:], scores[1:])]
+    poses, found, _ = _best_near(silhouette, np.vstack([start, skeleton_seeds(first)]), gripper, params, opening_px)
+    best_pose, best_score = poses[0], float(found[0])
+    batches = [per_point(poses[1:], found[1:])]
 
     iteration, reached, exceeded = 0, best_score > threshold, False
     for b, end in enumerate(chunks):
@@ -189,7 +233,7 @@ def finetune(silhouette: Silhouette, gripper: Gripper2F85 = GRIPPER,
             points = skeleton[chunks[b - 1]:end]
             if len(points) == 0:
                 break
-            batches.append(per_point(*_best_near(silhouette, skeleton_seeds(points), gripper, params)[:2]))
+            batches.append(per_point(*_best_near(silhouette, skeleton_seeds(points), gripper, params, opening_px)[:2]))
         for pose, score in zip(*batches[b]):  # lines 5-19
             iteration += 1
             if score > best_score:

@@ -181,18 +181,14 @@ ROTATION_TOLERANCE = 1e-5
 """[choice] T_base_grasp's rotation must be orthonormal (R^T R = I, det +1) to this tolerance:
 poses from float32 messages are good to about 1e-7."""
 
-# --- the support hidden from the camera (tabletop assumption) -----------------------------------------
+# --- the support the object stands on (tabletop assumption) ------------------------------------------
 SUPPORT_DISTANCE_M = 0.005
 """[choice] RANSAC band of the support plane in the scene cloud: 2.5 sigma of the D435's depth noise
-at 0.7 m, the detector's value (services/detect/antipodal.py, plane_distance_m)."""
-
-SUPPORT_FILL_MARGIN_M = 0.08
-"""[choice] The hidden support is filled in this far around the object's footprint: a finger at
-the full 85 mm stroke reaches 42.5 mm plus its 10 mm thickness past the object's centre, and an
-angled approach reaches farther along the table."""
-
-SUPPORT_FILL_SPACING_M = 0.003
-"""[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""
+at 0.7 m, the detector's value (services/detect/antipodal.py, plane_distance_m). A scene point within
+this band of the fitted plane is the support itself: the plane, fitted to thousands of such points
+(open3d refits it to its inliers, so its height is good to a fraction of a millimetre), stands for
+them in every depth limit and collision test, and the highest noisy one no longer does (issue 13,
+defect 4). The price: a neighbour thinner than this band beside the fingertips counts as table."""
 
 
 # --- the thresholds an operator may tune (settings of the refine service) ---------------------------
@@ -229,6 +225,23 @@ class RefinementParams:
     support_tolerance_m: float = 0.001
     """[choice] How far a gripper box may dip below the fitted support before the pose counts as in
     collision: the simulated driver's own limit (services/sim/world.py, table_clearance_m)."""
+    support_clearance_m: float = 0.001
+    """[choice] The depth refinement stops the lowest gripper box this far above the fitted support
+    plane (not above the highest noisy table point: that left the fingertips 4-5 mm up, over a 3 mm
+    spoon handle; issue 13, defect 4). 1 mm: twice the plane's height error at 3 mm of depth noise,
+    and it leaves 2 mm of a 3 mm handle between the fingertips."""
+    middle_margin_m: float = 0.010
+    """[choice] d_gd is "empirically picked, based on the size of the target objects" (sec. 6.3, eq.
+    6.23): here the fingertips go at least d_gd past the object's nearest point and at least this far
+    past the middle of the section between the fingers (half its width behind the nearest point: the
+    axis of a can or bottle grasped from the side, the centre of a ball). At d_gd alone the fingertips
+    stopped 3-6 mm short of a can's axis and squeezed it out (issue 13, defect 6); 10 mm past puts the
+    pads about 17 deg behind the axis of a 33 mm can, beyond a few millimetres of noise."""
+    min_refinable_points: int = 100
+    """[choice] With fewer object points the initial grasp is kept (``KeptInitial.TOO_FEW_OBJECT_POINTS``):
+    no stage can tell a surface from noise. The smallest objects of the simulated set (golf ball,
+    25 mm box, spoon) give 700-1000 points fused at 2.5 mm; a 54-point fragment moved a held grasp 6 cm
+    onto nothing (issue 13, defect 5)."""
     quality: QualityParams = field(default=DEFAULT_QUALITY)
     """The chapter-3 measure's tunable values (``[refinement.quality]``): Algorithm 6.2 scores with
     them, and so does the refine service's ``refine/quality`` query, so both measure alike."""
@@ -241,7 +254,10 @@ class RefinementParams:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 <= self.near_point_rounds <= 10:
             raise ValueError(f"near_point_rounds must be in [0, 10], got {self.near_point_rounds}")
-        for name, top in (("depth_clearance_m", 0.02), ("max_grasp_to_object_m", 1.0), ("support_tolerance_m", 0.02)):
+        if not MIN_OBJECT_POINTS <= self.min_refinable_points <= 100_000:
+            raise ValueError(f"min_refinable_points must be in [{MIN_OBJECT_POINTS}, 100000], got {self.min_refinable_points}")
+        for name, top in (("depth_clearance_m", 0.02), ("max_grasp_to_object_m", 1.0), ("support_tolerance_m", 0.02),
+                          ("support_clearance_m", 0.02), ("middle_margin_m", 0.05)):
             if not 0.0 <= getattr(self, name) <= top:
                 raise ValueError(f"{name} must be in [0, {top}] m, got {getattr(self, name)}")
 

@@ -7,12 +7,17 @@ quality finetuning (6.4.2, Algorithm 6.2) -> the final cloud-based x / y / roll 
 
 Which cloud each step reads: the object cloud for every surface, contact and silhouette; the scene
 (the object's own points in it excluded) for the gripper's collision boxes (the y change); object and
-scene together for what a fingertip could hit beside the object (depth ROI-2/3). The scene gets the
-support plane filled in where the camera saw no table around the object (``support.py``).
+scene together for what a fingertip could hit beside the object (depth ROI-2/3). The table itself is
+the fitted support plane, not its noisy points (``support.py``).
 
 The final tuning is a safety check against a noisy silhouette; it is kept when it does not lower the
 quality score or when it leaves fewer points in the collision boxes [choice], so refinement never
 trades score for nothing (``RefinementResult.final_tuning_kept`` says which).
+
+Without object data that can carry it (too few points, no surface around the grasp) the initial
+grasp is returned unrefined, and ``RefinementResult.kept_initial`` says why [choice]: each stage
+keeps its parameters when it finds nothing (sec. 6.1.2 does so for the pitch), but the stages after
+it still moved a detector's grasp that held by 6 cm onto nothing (issue 13, defect 5).
 """
 from __future__ import annotations
 
@@ -33,9 +38,9 @@ from .finetune import FinetuneResult, QualityReport, finetune, pose_in_plane, re
 from .geometry import to_frame
 from .inputs import RefinementInputError, check_camera_mask, check_points, validate
 from .params import DEFAULT_PARAMS, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, RefinementParams
-from .result import RefinementResult, RefinementWarning
+from .result import STAGES, KeptInitial, RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
-from .support import below_support_m, hidden_support_points, object_support
+from .support import below_support_m, object_support, off_support
 
 W = RefinementWarning
 
@@ -58,8 +63,9 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         back-off to a clear stage include the space the boxes sweep along it, as the detector's
         check does, so that both agree on what a collision is; 0 checks the boxes at the pose only.
 
-    Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose with
-    no object near it comes back unchanged with the warning ``far_from_object``.
+    Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose the
+    object data cannot refine (no object near it, too few points, no surface around it) comes back
+    unchanged, ``kept_initial`` naming why (:class:`KeptInitial`).
     """
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -76,8 +82,8 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         inputs = validate(T_base_grasp, object_points_base, scene_points_base, silhouette)
         obj, scene, mask = inputs.object_points_base, inputs.scene_points_base, inputs.silhouette
     with timed("support"):
+        scene = _obstacles(scene, obj)           # without the object's own points
         support = object_support(scene, obj)
-        scene = np.concatenate([scene, hidden_support_points(scene, obj, support)])
     with timed("validate"):
         T0 = inputs.T_base_grasp
         if T0 is None:
@@ -88,21 +94,34 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
 
     if far:
         timings["total"] = time.perf_counter() - start
-        poses = {stage: T0 for stage in ("initial", "direction", "coarse", "depth", "finetune", "final")}
-        return RefinementResult(T0, poses, None, None, (*warnings, W.FAR_FROM_OBJECT), timings, 0, False)
+        poses = {stage: T0 for stage in STAGES}
+        return RefinementResult(T0, poses, None, None, (*warnings, W.FAR_FROM_OBJECT), timings, 0, False,
+                                kept_initial=KeptInitial.FAR_FROM_OBJECT)
 
     with timed("obstacles"):
-        obstacles = _obstacles(scene, obj)
+        obstacles = off_support(scene, support)   # the plane stands for the table
         colliders = np.concatenate([obj, obstacles])
 
     with timed("quality_before"):
         sil_before = _silhouette(T0, obj, mask, gripper)
         q_before = reports(sil_before, [*sil_before.centre_px, 0.0], gripper, params)[0] if sil_before else None
 
+    def kept(reason: KeptInitial, **stages) -> RefinementResult:
+        n = collision_points(T0, colliders, gripper, approach_sweep_m)
+        collides = n > 0 or below_support_m(T0, support, gripper) > params.support_tolerance_m
+        timings["total"] = time.perf_counter() - start
+        return RefinementResult(T0, {stage: T0 for stage in STAGES}, q_before, q_before,
+                                (*warnings, *([W.COLLISION] if collides else [])), timings, n, False,
+                                silhouette_before=sil_before, kept_initial=reason, **stages)
+
+    if len(obj) < params.min_refinable_points:
+        return kept(KeptInitial.TOO_FEW_OBJECT_POINTS)
+
     with timed("direction"):
         direction = refine_direction(T0, obj, gripper)
     if direction.no_surface_data:
         warnings.append(W.NO_SURFACE_DATA)
+        return kept(KeptInitial.NO_SURFACE_DATA, direction=direction)
 
     with timed("coarse"):
         coarse = adjust(direction.T_base_grasp, obj, obstacles, gripper)
@@ -110,7 +129,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         warnings.append(W.NO_GRASP_REGION_POINTS)
 
     with timed("depth"):
-        depth = refine_depth(coarse.T_base_grasp, obj, scene, gripper, params)
+        depth = refine_depth(coarse.T_base_grasp, obj, obstacles, gripper, params, support)
     if depth.no_depth_data:
         warnings.append(W.NO_DEPTH_DATA)
     elif depth.shallow:
@@ -142,8 +161,7 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
                 n_fine = collision_points(T_fine, colliders, gripper, approach_sweep_m)
                 if n_collide >= n_fine:  # lower score, no collision removed: keep the finetuned pose
                     T_final, q_after, n_collide, kept = T_fine, q_fine, n_fine, False
-        poses = {"initial": T0, "direction": direction.T_base_grasp, "coarse": coarse.T_base_grasp,
-                 "depth": T_depth, "finetune": T_fine, "final": T_final}
+        poses = dict(zip(STAGES, (T0, direction.T_base_grasp, coarse.T_base_grasp, T_depth, T_fine, T_final)))
 
         def clear(T: np.ndarray) -> bool:
             return collision_points(T, colliders, gripper, approach_sweep_m) == 0 and \

@@ -51,6 +51,20 @@ class RefinementWarning(StrEnum):
     """The refined pose collided; the latest stage pose that does not is returned instead."""
 
 
+class KeptInitial(StrEnum):
+    """Why the initial grasp came back unrefined: the object data cannot support a refinement, and a
+    grasp moved on no evidence closes on nothing where the detector's grasp held (issue 13, defect 5).
+    They travel as these strings (``RefineReply.kept_initial``)."""
+
+    FAR_FROM_OBJECT = "far_from_object"
+    """No object point near the grasp (``RefinementParams.max_grasp_to_object_m``): no ROI reaches it."""
+    TOO_FEW_OBJECT_POINTS = "too_few_object_points"
+    """The object cloud holds fewer than ``RefinementParams.min_refinable_points`` points (a fragment)."""
+    NO_SURFACE_DATA = "no_surface_data"
+    """Sec. 6.1 found neither the approach surface nor a contact surface around the grasp: the cloud
+    does not show the part the gripper would close on, so no later stage has it either."""
+
+
 @dataclass(frozen=True)
 class RefinementResult:
     T_base_refined: np.ndarray
@@ -78,6 +92,9 @@ class RefinementResult:
     """The silhouette the finetuning and ``quality_after`` used (in the depth-refined pose's plane)."""
     silhouette_before: Silhouette | None = None
     """The initial pose's silhouette (``quality_before``)."""
+    kept_initial: KeptInitial | None = None
+    """Why the initial grasp was returned unrefined (every stage pose is the initial one); None when
+    the stages ran."""
 
     @property
     def T_base_initial(self) -> np.ndarray:
@@ -99,6 +116,7 @@ class RefinementResult:
             "depth": self.depth,
             "finetune": self.finetune,
             "final_tuning": self.final_tuning,
+            "kept_initial": None if self.kept_initial is None else str(self.kept_initial),
         }
         return _plain(doc)
 
