@@ -1,7 +1,7 @@
 """Perturbed initial grasps vs their refinements, through the trial protocol of dissertation sec. 8.3
 in the simulated world.
 
-    python -m bench.refine_trials [--seeds N]
+    python -m bench.refine_trials [--seeds N] [--objects A,B,...] [--xy-mm MM]
 
 For each object and seed: the wrist camera takes two views (top-down from the home pose and an
 oblique one), the two depth images are fused into object and scene clouds in the base frame (the
@@ -108,7 +108,7 @@ def fmt(t: TrialResult | None) -> str:
     if t is None:
         return "unreachable"
     return (f"t {t.translation_m * 1e3:5.1f} mm r {np.degrees(t.rotation_rad):5.1f} deg "
-            f"tilt {t.tilt_m * 1e3:5.1f} mm {'ok ' if t.success else 'FAIL'}")
+            f"tilt {t.tilt_m * 1e3:5.1f} mm w {t.width_after_close_m * 1e3:4.1f} mm {'ok ' if t.success else 'FAIL'}")
 
 
 def _trial(world, name, seed, T) -> TrialResult | None:
@@ -121,12 +121,17 @@ def _trial(world, name, seed, T) -> TrialResult | None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=4, help="trials per object")
+    parser.add_argument("--objects", default=None, help="comma-separated subset of the objects (default: all)")
+    parser.add_argument("--xy-mm", type=float, default=Perturbation.xy_m * 1e3,
+                        help="perturbation of the initial grasp in x and y, mm (a cup's wall is 35 mm off its centre)")
+    parser.add_argument("--name", default="refine_trials", help="results file name (bench/results/NAME.json)")
     args = parser.parse_args()
+    names = (*TOP_DOWN, *SIDE, *THIN) if args.objects is None else tuple(args.objects.split(","))
     world = SimWorld()
-    p = Perturbation()
+    p = Perturbation(xy_m=args.xy_mm / 1e3)
     records = []
     wall0 = time.perf_counter()
-    for name in (*TOP_DOWN, *SIDE, *THIN):
+    for name in names:
         for seed in range(args.seeds):
             world.reset(seed, [name], placement="center")
             world.move_to(T_home(), 0.5)
@@ -148,7 +153,7 @@ def main() -> None:
             initial = None if T_initial is None else _trial(world, name, seed, T_initial)
             refined = _trial(world, name, seed, result.T_base_refined)
             records.append((name, seed, initial, refined, result))
-            print(f"{name:12s} seed {seed}: initial {fmt(initial) if not thin else '(none: thin)':42s} "
+            print(f"{name:12s} seed {seed}: initial {fmt(initial) if not thin else '(none: thin)':52s} "
                   f"refined {fmt(refined)}  [{', '.join(result.warnings)}]", flush=True)
 
     rows = []
@@ -179,7 +184,7 @@ def main() -> None:
                 row(f"{group} {which}: observed success rate", sum(t.observed_success for t in done) / n, "1",
                     "diss.: 66 % initial, 99 % refined", **extra),
             ]
-    for name in (*TOP_DOWN, *SIDE, *THIN):
+    for name in names:
         mine = [r for r in records if r[0] == name]
         if not mine:
             continue
@@ -191,14 +196,17 @@ def main() -> None:
                             np.mean([t.translation_m for t in done]) * 1e3, "mm",
                             rotation_deg=float(np.degrees(np.mean([t.rotation_rad for t in done]))),
                             tilt_mm=float(np.mean([t.tilt_m for t in done]) * 1e3),
-                            success_rate=float(np.mean([t.success for t in done])), trials=len(mine)))
-    notes = (f"{len(records)} scenes ({args.seeds} seeds x {len(TOP_DOWN) + len(SIDE) + len(THIN)} objects) in "
+                            success_rate=float(np.mean([t.success for t in done])), trials=len(mine),
+                            closed_width_mm=float(np.mean([t.width_after_close_m for t in done]) * 1e3),
+                            # a wall pinch (one finger inside a cup) closes on the wall: under 15 mm
+                            closed_under_15mm=int(sum(0 < t.width_after_close_m < 0.015 for t in done))))
+    notes = (f"{len(records)} scenes ({args.seeds} seeds x {len(names)} objects) in "
              f"{time.perf_counter() - wall0:.0f} s. Perturbation of the ideal grasp: +-{p.xy_m * 1e3:.0f} mm in x, y, "
              f"+-{p.depth_m * 1e3:.0f} mm depth, +-{np.degrees(p.roll_rad):.0f} deg roll, up to "
              f"{np.degrees(p.tilt_rad):.0f} deg tilt. Clouds: two wrist-camera views fused, object voxel "
              f"{OBJECT_VOXEL_M * 1e3:.1f} mm, scene voxel {SCENE_VOXEL_M * 1e3:.0f} mm. An unreachable grasp counts "
              "as a failed trial and is left out of the movement means.")
-    write_results("refine_trials", rows, notes)
+    write_results(args.name, rows, notes)
     print(notes)
 
 

@@ -138,3 +138,7 @@ class RefineReply(Message):
     boxes_initial: list[CollisionBox]
     boxes_refined: list[CollisionBox]
     total_s: float = Field(ge=0)
+    kept_initial: str | None = None
+    """Why the initial grasp came back unrefined (``refined`` equals ``initial``): far_from_object,
+    too_few_object_points or no_surface_data (services/refine/refinement/result.py, KeptInitial);
+    None when it was refined."""

@@ -101,7 +101,7 @@ def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS,
         quality_before=_summary(result.quality_before), quality_after=after,
         warnings=[str(w) for w in result.warnings], collision_points=result.collision_points,
         boxes_initial=_boxes(T_initial), boxes_refined=_boxes(result.T_base_refined),
-        total_s=stage_s.get("total", 0.0))
+        total_s=stage_s.get("total", 0.0), kept_initial=None if result.kept_initial is None else str(result.kept_initial))
 
 
 def build(service: Service) -> None:

@@ -64,6 +64,19 @@ def test_no_grasp_refines_the_default_top_down_one(refine, session):
     assert reply.initial.category == "top-down (default)"
 
 
+def test_a_fragment_of_an_object_is_answered_with_the_initial_grasp_and_the_reason(refine, session):
+    """Issue 13, defect 5: too little object data is no reason to move a grasp; the reply says why."""
+    obj, scene = clouds()
+    fragment = PointCloud(frame=FRAME_BASE, points_m=obj.points_m[::40][:54])
+    T = synthetic.top_down((0.505, 0.0, 0.05 - 0.02 + G.fingertip_z_m))
+    initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
+    reply = call(session, KEY, RefineRequest(grasp=initial, object=fragment, scene=scene), RefineReply, 30)
+    assert reply.kept_initial == "too_few_object_points"
+    np.testing.assert_allclose(reply.refined.pose.matrix(), T, atol=1e-6)
+    whole = call(session, KEY, RefineRequest(grasp=initial, object=obj, scene=scene), RefineReply, 30)
+    assert whole.kept_initial is None
+
+
 def test_bad_clouds_get_bad_request(refine, session):
     obj, scene = clouds()
     with pytest.raises(RemoteError) as err:
@@ -97,10 +110,13 @@ def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, se
     gripper passes on its straight approach, as the detector does; with 0 only the final pose."""
     obj, scene = clouds()
     T = synthetic.top_down((0.5, 0.0, 0.05 - 0.02 + G.fingertip_z_m))
-    # A neighbour's overhang 5 cm behind the +x finger (beside the housing): inside the boxes swept
-    # back along the approach, not inside them at the pose.
-    behind_G = np.column_stack([np.full(20, G.stroke_m / 2 + G.finger_thickness_m - 0.002),
-                                np.linspace(-0.01, 0.01, 20), np.full(20, -G.palm_z_m - 0.05)])
+    # A neighbour's overhang 4-7 cm behind the palm, over the fingers' paths at either roll (beside
+    # the housing): inside the boxes swept back along the approach, not inside them at the pose.
+    out, across, z = np.meshgrid(G.stroke_m / 2 + np.linspace(0.0035, G.finger_thickness_m - 0.002, 4),
+                                 np.linspace(-0.01, 0.01, 5), -G.palm_z_m - np.linspace(0.04, 0.07, 4))
+    ledge = np.column_stack([out.ravel(), across.ravel(), z.ravel()])
+    behind_G = np.concatenate([ledge * (sx, 1.0, 1.0) for sx in (1.0, -1.0)])
+    behind_G = np.concatenate([behind_G, behind_G[:, [1, 0, 2]]])
     overhang = (behind_G @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     scene = PointCloud(frame=FRAME_BASE, points_m=np.concatenate([scene.points_m, overhang]))
     initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
