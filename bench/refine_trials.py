@@ -126,12 +126,12 @@ def main() -> None:
                         help="perturbation of the initial grasp in x and y, mm (a cup's wall is 35 mm off its centre)")
     parser.add_argument("--name", default="refine_trials", help="results file name (bench/results/NAME.json)")
     args = parser.parse_args()
-    names = (*TOP_DOWN, *SIDE, *THIN) if args.objects is None else tuple(args.objects.split(","))
+    objects = (*TOP_DOWN, *SIDE, *THIN) if args.objects is None else tuple(args.objects.split(","))
     world = SimWorld()
     p = Perturbation(xy_m=args.xy_mm / 1e3)
     records = []
     wall0 = time.perf_counter()
-    for name in names:
+    for name in objects:
         for seed in range(args.seeds):
             world.reset(seed, [name], placement="center")
             world.move_to(T_home(), 0.5)
@@ -184,7 +184,7 @@ def main() -> None:
                 row(f"{group} {which}: observed success rate", sum(t.observed_success for t in done) / n, "1",
                     "diss.: 66 % initial, 99 % refined", **extra),
             ]
-    for name in names:
+    for name in objects:
         mine = [r for r in records if r[0] == name]
         if not mine:
             continue
@@ -200,7 +200,7 @@ def main() -> None:
                             closed_width_mm=float(np.mean([t.width_after_close_m for t in done]) * 1e3),
                             # a wall pinch (one finger inside a cup) closes on the wall: under 15 mm
                             closed_under_15mm=int(sum(0 < t.width_after_close_m < 0.015 for t in done))))
-    notes = (f"{len(records)} scenes ({args.seeds} seeds x {len(names)} objects) in "
+    notes = (f"{len(records)} scenes ({args.seeds} seeds x {len(objects)} objects) in "
              f"{time.perf_counter() - wall0:.0f} s. Perturbation of the ideal grasp: +-{p.xy_m * 1e3:.0f} mm in x, y, "
              f"+-{p.depth_m * 1e3:.0f} mm depth, +-{np.degrees(p.roll_rad):.0f} deg roll, up to "
              f"{np.degrees(p.tilt_rad):.0f} deg tilt. Clouds: two wrist-camera views fused, object voxel "
