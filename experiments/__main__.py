@@ -10,7 +10,9 @@ from pathlib import Path
 from experiments.report import EvalSettings, write_report
 
 #: The experiments in report order: module name in experiments/ -> what it re-runs.
-EXPERIMENTS = {}
+EXPERIMENTS = {
+    "hitl": "sec. 8.3: detector-only vs HitL (refined) grasps on identical resets, failure causes",
+}
 
 DEFAULT_OUT = Path(__file__).parent / "results"
 

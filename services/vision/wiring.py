@@ -76,6 +76,20 @@ def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = N
                       point_base=tuple(point), alignment_residual_m=fused.residual_m)
 
 
+def segment(pixel_uv: tuple[float, float], messages: list[RGBDFrame], segmenter, graspable: list[str],
+            radius_px: float = USER_POINT_RADIUS_PX) -> SegmentReply:
+    """``vision/segment`` on a resolved burst: each frame segmented at the pixel, the graspable filter,
+    the user point and the vote of sec. 4.2."""
+    frames = [RGBD.from_message(f) for f in messages]
+    check_pixel(frames[0], pixel_uv)
+    u, v = pixel_uv
+    result = select_and_vote([segmenter.segment_at(f, (u, v)) for f in frames], (u, v), graspable, radius_px)
+    frame_id = messages[result.frame_index].frame_id if result.frame_index is not None else None
+    return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,
+                        mask=result.mask, bbox_px=None if result.instance is None else result.instance.bbox_px,
+                        frame_id=frame_id)
+
+
 class VisionConfig(ServiceConfig):
     graspable: list[str] | None = None
     """Class names the user may pick (the graspable-object list of sec. 4.2); None: every class of
@@ -148,16 +162,8 @@ class Vision:
 
     def segment(self, request: SegmentRequest) -> SegmentReply:
         messages = self._burst(request.frames, request.n_frames)
-        frames = [RGBD.from_message(f) for f in messages]
-        check_pixel(frames[0], request.pixel_uv)
-        u, v = request.pixel_uv
         graspable = request.graspable if request.graspable is not None else self.graspable
-        result = select_and_vote([self.segmenter.segment_at(f, (u, v)) for f in frames], (u, v), graspable,
-                                 self.config.user_point_radius_px)
-        frame_id = messages[result.frame_index].frame_id if result.frame_index is not None else None
-        return SegmentReply(found=result.found, name=result.class_name, votes=result.votes,
-                            mask=result.mask, bbox_px=None if result.instance is None else result.instance.bbox_px,
-                            frame_id=frame_id)
+        return segment(request.pixel_uv, messages, self.segmenter, graspable, self.config.user_point_radius_px)
 
     def locate(self, request: LocateRequest) -> LocateReply:
         start = time.perf_counter()
