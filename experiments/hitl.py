@@ -23,6 +23,7 @@ measures); and the cause of every failed pick.
 """
 from __future__ import annotations
 
+import json
 import os
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -120,7 +121,7 @@ def scanned_objects(folder: Path = SCANNED_DIR) -> dict[str, "MeshObject"]:  # n
 def group_of(name: str, category: str) -> str:
     if name in THIN:
         return "1: thin"
-    return {"mesh": "scanned", "thin_flat": "flat (marker)"}.get(category, category)
+    return {"mesh": "scanned", "thin_flat": "marker"}.get(category, category)
 
 
 def make_scenes(settings: EvalSettings, params: HitlParams, user: dict) -> list[Scene]:
@@ -328,6 +329,8 @@ def run(settings: EvalSettings, out_dir: Path, params: HitlParams | None = None,
     outcomes = run_scenes(scenes, user, params.workers, progress)
     wall_s = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
+    # Every scene's outcome (trials, causes, warnings, stage times), for whoever chases a failure.
+    (out_dir / "hitl_scenes.json").write_text(json.dumps([asdict(o) for o in outcomes], indent=1, default=float))
     return section(outcomes, params, out_dir, wall_s, settings)
 
 
@@ -388,7 +391,8 @@ def wilcoxon(outcomes: list[Outcome]) -> dict[str, dict]:
         if len(pairs) and np.any(d != h):
             p = float(signed_rank(d, h).pvalue)
         out[name] = dict(unit=unit, n=len(pairs), detector_mean=_mean(d), detector_sd=_sd(d), hitl_mean=_mean(h),
-                         hitl_sd=_sd(h), p=p, hitl_less=int(np.sum(h < d)), hitl_more=int(np.sum(h > d)))
+                         hitl_sd=_sd(h), detector_median=_median(d), hitl_median=_median(h), p=p,
+                         hitl_less=int(np.sum(h < d)), hitl_more=int(np.sum(h > d)))
     return out
 
 
@@ -422,8 +426,9 @@ def case_counts(outcomes: list[Outcome], params: HitlParams) -> dict[str, int]:
 def group_table(outcomes: list[Outcome]) -> list[dict]:
     rows = []
     groups = sorted({o.scene.group for o in outcomes})
-    for g in [*groups, "all"]:
-        mine = [o for o in outcomes if g in ("all", o.scene.group)]
+    rest = [o for o in outcomes if o.scene.group != "1: thin"]
+    for g, mine in [*((g, [o for o in outcomes if o.scene.group == g]) for g in groups),
+                    ("2: all others", rest), ("all", outcomes)]:
         rows.append(dict(group=g, scenes=len(mine), **_held(mine)))
     return rows
 
@@ -470,6 +475,10 @@ def _mean(values) -> float:
     return float(np.mean(values)) if len(values) else float("nan")
 
 
+def _median(values) -> float:
+    return float(np.median(values)) if len(values) else float("nan")
+
+
 def _sd(values) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
 
@@ -511,6 +520,16 @@ def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: 
         f"each on the same reset of the scene (sec. 8.3.1 steps 8-10). Paths: "
         + ", ".join(f"{k} {v}" for k, v in sorted(numbers["paths"].items())) + ".",
         "",
+        "**Issue 13's bars.** HitL holds at least as often as detector-only on every group: "
+        + ("yes" if numbers["hitl_at_least_detector_every_group"] else "no (" + ", ".join(
+            f"{g['group']} {g['hitl_held']} vs {g['detector_held']}" for g in groups
+            if g["hitl_held"] < g["detector_held"]) + ")")
+        + f"; group 1 held by HitL: {_pct(thin['hitl_held'], thin['scenes']) if thin else '-'} (bar: >= 90 %); HitL "
+        f"moved the object less on all three measures in {cases['HitL moved less on 3 of 3 measures']} of "
+        f"{cases['paired scenes']} paired scenes (bar: most), paired tests p = "
+        + ", ".join(f"{m} {_p(r['p'])} ({'HitL less' if r['hitl_median'] < r['detector_median'] else 'HitL not less'}"
+                    " by median)" for m, r in tests.items()) + " (bar: p < 0.05, HitL less).",
+        "",
         "**Held (measured success after the 3 s lift) and observed unstable, per group.** Group 1 is the "
         "dissertation's (spoon, toothbrush, phone: the detector finds no grasp, so detector-only fails there).",
         "",
@@ -525,10 +544,11 @@ def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: 
         f"**Object movement while the gripper closed, paired scenes** (both grasps ran a trial; n = "
         f"{cases['paired scenes']}; mean +- SD; Wilcoxon signed-rank, two-sided):",
         "",
-        "| measure | detector | HitL | HitL less / more | p |",
+        "| measure | detector mean +- SD (median) | HitL mean +- SD (median) | scenes HitL less / more | p |",
         "|---|---|---|---|---|",
-        *(f"| {m} ({r['unit']}) | {r['detector_mean']:.2f} +- {r['detector_sd']:.2f} | {r['hitl_mean']:.2f} +- "
-          f"{r['hitl_sd']:.2f} | {r['hitl_less']} / {r['hitl_more']} | {_p(r['p'])} |" for m, r in tests.items()),
+        *(f"| {m} ({r['unit']}) | {r['detector_mean']:.2f} +- {r['detector_sd']:.2f} ({r['detector_median']:.2f}) | "
+          f"{r['hitl_mean']:.2f} +- {r['hitl_sd']:.2f} ({r['hitl_median']:.2f}) | {r['hitl_less']} / {r['hitl_more']} | "
+          f"{_p(r['p'])} |" for m, r in tests.items()),
         "",
         f"![movement, detector vs HitL]({figures[1].name})",
         "",
@@ -580,15 +600,15 @@ def plot_held(groups: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 3.5))
+    fig, ax = plt.subplots(figsize=(11, 3.8))
     x = np.arange(len(groups))
     for k, (who, label) in enumerate((("detector", "detector only"), ("hitl", "HitL (refined)"))):
         rate = [100 * g[f"{who}_held"] / g["scenes"] if g["scenes"] else 0 for g in groups]
         ax.bar(x + (k - 0.5) * 0.38, rate, 0.38, label=label)
     ax.set_xticks(x, [f"{g['group']}\n(n={g['scenes']})" for g in groups], fontsize=8)
     ax.set_ylabel("held after the 3 s lift (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.set_ylim(0, 115)
+    ax.legend(loc="upper center", ncol=2, fontsize=8)
     ax.set_title("Sec. 8.3: grasps held per object group")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
