@@ -32,9 +32,14 @@ from pathlib import Path
 import multiprocessing
 import time
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from experiments.report import EvalSettings, Section
+
+if TYPE_CHECKING:
+    from services.sim.objects import MeshObject
 
 #: [diss. 8.3.2] group 1: objects under 2 cm tall that the baseline detector finds no grasp for.
 THIN = ("spoon", "toothbrush", "cell_phone")
@@ -108,7 +113,7 @@ class Outcome:
 # The scenes
 
 
-def scanned_objects(folder: Path = SCANNED_DIR) -> dict[str, "MeshObject"]:  # noqa: F821
+def scanned_objects(folder: Path = SCANNED_DIR) -> dict[str, MeshObject]:
     """Name -> MeshObject of each scanned object folder (its V-HACD collision file as the mesh)."""
     from services.sim.objects import MeshObject
 
@@ -453,7 +458,8 @@ def _held(outcomes: list[Outcome]) -> dict:
         return sum(bool(getattr(o, who).trial and getattr(o, who).trial[flag]) for o in outcomes)
 
     return dict(detector_held=count("detector", "success"), hitl_held=count("hitl", "success"),
-                detector_unstable=count("detector", "observed_unstable"), hitl_unstable=count("hitl", "observed_unstable"))
+                detector_unstable=count("detector", "observed_unstable"),
+                hitl_unstable=count("hitl", "observed_unstable"))
 
 
 def failures(outcomes: list[Outcome]) -> list[dict]:
@@ -547,8 +553,8 @@ def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: 
         "| measure | detector mean +- SD (median) | HitL mean +- SD (median) | scenes HitL less / more | p |",
         "|---|---|---|---|---|",
         *(f"| {m} ({r['unit']}) | {r['detector_mean']:.2f} +- {r['detector_sd']:.2f} ({r['detector_median']:.2f}) | "
-          f"{r['hitl_mean']:.2f} +- {r['hitl_sd']:.2f} ({r['hitl_median']:.2f}) | {r['hitl_less']} / {r['hitl_more']} | "
-          f"{_p(r['p'])} |" for m, r in tests.items()),
+          f"{r['hitl_mean']:.2f} +- {r['hitl_sd']:.2f} ({r['hitl_median']:.2f}) | "
+          f"{r['hitl_less']} / {r['hitl_more']} | {_p(r['p'])} |" for m, r in tests.items()),
         "",
         f"![movement, detector vs HitL]({figures[1].name})",
         "",

@@ -56,14 +56,16 @@ def test_case_counts_and_paired_tests_follow_sec_8_3_2():
         _outcome(4, None, _trial(True, 1, 1, 0)),                         # no detection: not paired
     ]
     cases = case_counts(outcomes, HitlParams())
-    assert (cases["both held"], cases["only HitL held"], cases["only detector held"], cases["neither held"]) == (2, 2, 1, 0)
+    held = (cases["both held"], cases["only HitL held"], cases["only detector held"], cases["neither held"])
+    assert held == (2, 2, 1, 0)
     assert [cases[f"HitL moved less on {k} of 3 measures"] for k in (3, 2, 1, 0)] == [1, 1, 1, 1]
     assert cases["HitL moved more on all 3 measures"] == 1
     assert cases["HitL moved no more on any measure (ties within tolerance)"] == 2   # scenes 0 and 1
     assert cases["paired scenes"] == 4
     tests = wilcoxon(outcomes)
     assert tests["translation"]["n"] == 4
-    assert tests["translation"]["detector_mean"] == pytest.approx(3.5) and tests["translation"]["hitl_mean"] == pytest.approx(1.5)
+    assert tests["translation"]["detector_mean"] == pytest.approx(3.5)
+    assert tests["translation"]["hitl_mean"] == pytest.approx(1.5)
     assert tests["translation"]["hitl_less"] == 3 and 0 < tests["translation"]["p"] <= 1
     rows = failures(outcomes)
     assert {(r["scene"], r["system"], r["cause"]) for r in rows} == {
