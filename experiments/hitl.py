@@ -397,7 +397,10 @@ def wilcoxon(outcomes: list[Outcome]) -> dict[str, dict]:
             p = float(signed_rank(d, h).pvalue)
         out[name] = dict(unit=unit, n=len(pairs), detector_mean=_mean(d), detector_sd=_sd(d), hitl_mean=_mean(h),
                          hitl_sd=_sd(h), detector_median=_median(d), hitl_median=_median(h), p=p,
-                         hitl_less=int(np.sum(h < d)), hitl_more=int(np.sum(h > d)))
+                         hitl_less=int(np.sum(h < d)), hitl_more=int(np.sum(h > d)),
+                         # sec. 8.3.2 also names the largest difference each way
+                         largest_hitl_excess=float(np.max(h - d, initial=0.0)),
+                         largest_detector_excess=float(np.max(d - h, initial=0.0)))
     return out
 
 
@@ -556,11 +559,21 @@ def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: 
           f"{r['hitl_mean']:.2f} +- {r['hitl_sd']:.2f} ({r['hitl_median']:.2f}) | "
           f"{r['hitl_less']} / {r['hitl_more']} | {_p(r['p'])} |" for m, r in tests.items()),
         "",
+        "Largest differences (sec. 8.3.2): where HitL moved the object more, by up to "
+        + ", ".join(f"{r['largest_hitl_excess']:.1f} {r['unit']}" for r in tests.values())
+        + "; where the detector's grasp moved it more, by up to "
+        + ", ".join(f"{r['largest_detector_excess']:.1f} {r['unit']}" for r in tests.values())
+        + " (translation, rotation, tilt).",
+        "",
         f"![movement, detector vs HitL]({figures[1].name})",
         "",
         "**Case-wise (sec. 8.3.2).** " + "; ".join(f"{k}: {v}" for k, v in cases.items()) + ". Movements closer "
         f"than {params.equal_translation_m * 1e3:.1f} mm / {np.degrees(params.equal_rotation_rad):.1f} deg / "
         f"{params.equal_tilt_m * 1e3:.1f} mm count as equal.",
+        "",
+        "**Time per scene** (mean wall seconds, one process, the cores shared): "
+        + ", ".join(f"{k} {v:.2f}" for k, v in numbers["seconds_per_scene"].items() if np.isfinite(v))
+        + " (scan: reset, both view poses, 6 rendered frames; trials: both grasps, each on a fresh reset).",
         "",
         "**Per object** (single-object scenes; movements are means over the trials that ran, mm / deg / mm):",
         "",
