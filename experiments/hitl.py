@@ -183,62 +183,65 @@ class Pipeline:
         self.world = SimWorld(arm=sim.arm, user_objects=user)
 
     def run(self, scene: Scene) -> Outcome:
-        from schemas.errors import BadRequest, NotFound
+        """The scene through Fig. 7.1's paths a / b1 / b2, then both grasps on identical resets. A stage
+        that answers a typed error ends HitL's pick with that stage's cause, as it ends the workflow's task;
+        the detector's grasp, when there is one, still runs."""
+        from schemas.errors import HitlError
         from schemas.quality import CameraMask, RefineRequest
         from schemas.vision import VOTING_FRAMES, DetectRequest, SceneRequest
         from services.refine import wiring as refine_wiring
         from services.vision import wiring as vision_wiring
 
         t: dict[str, float] = {}
-        try:
-            views, burst, pixel = self._scan(scene, t)
-        except _NoClick as exc:
-            return Outcome(scene, "failed", Attempt(cause=f"perception_failed: {exc}"),
-                           Attempt(cause=f"perception_failed: {exc}"), seconds=t, error=str(exc))
+        views, burst, pixel = self._scan(scene, t)
+        if pixel is None:
+            why = f"target_not_visible: {scene.objects[0]} has no pixels in view 0"
+            return Outcome(scene, "failed", Attempt(cause=why), Attempt(cause=why), seconds=t, error=why)
         messages = [f.to_message() for f in burst[:VOTING_FRAMES]]
-        with _timed(t, "detect"):
-            detected = self.detector.grasps(DetectRequest(frame=messages[0], pixel_uv=pixel))
-        initial = detected.grasps[0] if detected.grasps else None
-        seg, silhouette = None, None
-        if initial is None:
-            with _timed(t, "segment"):
-                seg = vision_wiring.segment(pixel, messages, self.segmenter, self.graspable,
-                                            self.vision.user_point_radius_px)
-            if not seg.found:                 # path b2: the user drives the arm; no grasp to compare
-                no = Attempt(cause="no_detection")
-                return Outcome(scene, "b2", no, Attempt(cause="nothing_segmented (path b2)"), seconds=t)
-            seen_in = next(f for f in burst if f.frame_id == seg.frame_id)
-            silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seen_in.intrinsics,
-                                    T_base_cam=seen_in.to_message().T_base_cam)
-        path = "a" if initial is not None else "b1"
-        detector = Attempt(cause="no_detection") if initial is None else None
+        path, initial, stage = "a", None, "detection_failed"
         try:
+            with _timed(t, "detect"):
+                detected = self.detector.grasps(DetectRequest(frame=messages[0], pixel_uv=pixel))
+            initial = detected.grasps[0] if detected.grasps else None
+            seg, silhouette = None, None
+            if initial is None:
+                path, stage = "b1", "perception_failed"
+                with _timed(t, "segment"):
+                    seg = vision_wiring.segment(pixel, messages, self.segmenter, self.graspable,
+                                                self.vision.user_point_radius_px)
+                if not seg.found:             # path b2: the user drives the arm; no grasp to compare
+                    return Outcome(scene, "b2", Attempt(cause="no_detection"),
+                                   Attempt(cause="nothing_segmented (path b2)"), seconds=t)
+                seen_in = next(f for f in burst if f.frame_id == seg.frame_id)
+                silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seen_in.intrinsics,
+                                        T_base_cam=seen_in.to_message().T_base_cam)
+            stage = "perception_failed"
             with _timed(t, "fuse"):
                 fused = vision_wiring.scene(
                     SceneRequest(views=[f.to_message() for f in views], pixel_uv=pixel,
                                  mask=None if seg is None else seg.mask),
                     views, params=self.vision.fusion)
-        except (BadRequest, NotFound) as exc:
-            detector = detector or self._attempt(scene, initial.pose.matrix())
-            return Outcome(scene, path, detector, Attempt(cause=f"perception_failed: {exc}"), seconds=t,
-                           error=str(exc))
-        try:
+            stage = "refinement_refused"
             with _timed(t, "refine"):
                 refined = refine_wiring.grasp(
                     RefineRequest(grasp=initial, object=fused.object, scene=fused.scene, silhouette=silhouette),
                     self.refine.refinement, self.refine.arm.pregrasp_distance_m)
-        except BadRequest as exc:
-            detector = detector or self._attempt(scene, initial.pose.matrix())
-            return Outcome(scene, path, detector, Attempt(cause=f"refinement_refused: {exc}"), seconds=t,
-                           error=str(exc))
+        except HitlError as exc:
+            why = f"{stage}: {exc}"
+            if initial is not None:
+                detector = self._attempt(scene, initial.pose.matrix())
+            else:
+                detector = Attempt(cause=why if stage == "detection_failed" else "no_detection")
+            return Outcome(scene, path, detector, Attempt(cause=why), seconds=t, error=str(exc))
         with _timed(t, "trials"):
-            detector = detector or self._attempt(scene, refined.initial.pose.matrix())
+            detector = (Attempt(cause="no_detection") if initial is None
+                        else self._attempt(scene, refined.initial.pose.matrix()))
             hitl = self._attempt(scene, refined.refined.pose.matrix())
         return Outcome(scene, path, detector, hitl, warnings=list(refined.warnings), seconds=t)
 
     def _scan(self, scene: Scene, t: dict[str, float]):
         """Both view poses as the motion service moves to them; a burst at the first, one frame at the
-        second; the user's click on the target in view 0."""
+        second; the user's click on the target in view 0 (None when it is not in view)."""
         import threading
 
         from schemas.vision import VOTING_FRAMES
@@ -256,10 +259,8 @@ class Pipeline:
                 frames += f
                 ids += i
         click = click_points(ids[0]).get(1)      # instance 1 is the scene's first object: the target
-        if click is None:
-            raise _NoClick(f"the target {scene.objects[0]} is not visible in view 0")
         burst = frames[:VOTING_FRAMES]
-        return [burst[0], frames[VOTING_FRAMES]], burst, (float(click[0]), float(click[1]))
+        return [burst[0], frames[VOTING_FRAMES]], burst, None if click is None else (float(click[0]), float(click[1]))
 
     def _attempt(self, scene: Scene, T_base_gripper: np.ndarray) -> Attempt:
         """The grasp on the scene reset as before (sec. 8.3.1 step 9), executed as the motion service does."""
@@ -272,10 +273,6 @@ class Pipeline:
         except CommandError as exc:
             return Attempt(cause=f"unreachable: {exc}")
         return Attempt(trial=asdict(result), cause=trial_cause(result))
-
-
-class _NoClick(Exception):
-    pass
 
 
 def trial_cause(result) -> str | None:
