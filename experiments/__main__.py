@@ -24,8 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT)
     p.add_argument("--only", nargs="+", choices=sorted(EXPERIMENTS), default=None)
     p.add_argument("--object", action="append", default=[], help="an extra object: library name or mesh file")
+    p.add_argument("--workers", type=int, default=0, help="trial processes (default: up to 2)")
     args = p.parse_args(argv)
-    settings = EvalSettings(seed=args.seed, quick=args.quick, objects=tuple(args.object))
+    settings = EvalSettings(seed=args.seed, quick=args.quick, objects=tuple(args.object), workers=args.workers)
     sections = []
     t0 = time.time()
     for name in args.only or EXPERIMENTS:

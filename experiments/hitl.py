@@ -24,12 +24,9 @@ measures); and the cause of every failed pick.
 from __future__ import annotations
 
 import json
-import os
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-import multiprocessing
 import time
 
 from typing import TYPE_CHECKING
@@ -61,12 +58,11 @@ class HitlParams:
     equal_translation_m: float = 0.0002  # [choice] movements closer than this count as equal in the case-wise
     equal_rotation_rad: float = float(np.radians(0.2))  # counts: below what the card resolves after
     equal_tilt_m: float = 0.0002        # settling noise (the diss. drew points with a pen)
-    workers: int = 2                    # [choice] one process per core (the machine's 2)
 
     def __post_init__(self) -> None:
-        for name in ("seeds_per_object", "thin_seeds", "clutter_scenes", "workers"):
-            if getattr(self, name) < 0 or (name == "workers" and self.workers < 1):
-                raise ValueError(f"{name} must be >= {1 if name == 'workers' else 0}, got {getattr(self, name)}")
+        for name in ("seeds_per_object", "thin_seeds", "clutter_scenes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         lo, hi = self.clutter_objects
         if not 2 <= lo <= hi <= 6:
             raise ValueError(f"clutter_objects must be 2 <= lo <= hi <= 6, got {self.clutter_objects}")
@@ -237,7 +233,10 @@ class Pipeline:
             detector = (Attempt(cause="no_detection") if initial is None
                         else self._attempt(scene, refined.initial.pose.matrix()))
             hitl = self._attempt(scene, refined.refined.pose.matrix())
-        return Outcome(scene, path, detector, hitl, warnings=list(refined.warnings), seconds=t)
+        # REFINE's reply names why it kept the initial grasp (issue 13, defect 5); older replies lack it.
+        kept = getattr(refined, "kept_initial", None)
+        warnings = list(refined.warnings) + ([f"kept_initial: {kept}"] if kept else [])
+        return Outcome(scene, path, detector, hitl, warnings=warnings, seconds=t)
 
     def _scan(self, scene: Scene, t: dict[str, float]):
         """Both view poses as the motion service moves to them; a burst at the first, one frame at the
@@ -310,6 +309,8 @@ _PIPELINE: Pipeline | None = None
 
 
 def _init_worker(user: dict) -> None:
+    import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco loads)
+
     global _PIPELINE
     _PIPELINE = Pipeline(user)
 
@@ -323,48 +324,20 @@ def _run_scene(scene: Scene) -> Outcome:
 
 
 def run(settings: EvalSettings, out_dir: Path, params: HitlParams | None = None, progress: bool = True) -> Section:
-    """Run every scene (in ``params.workers`` processes) and write the section with its plots."""
+    """Run every scene (in ``settings.workers`` processes, 0: up to 2) and write the section with its plots."""
     params = params or (QUICK if settings.quick else HitlParams())
     user = scanned_objects()
     scenes = make_scenes(settings, params, user)
     t0 = time.perf_counter()
-    outcomes = run_scenes(scenes, user, params.workers, progress)
+    from experiments.parallel import default_workers, run_jobs
+
+    outcomes = run_jobs(_run_scene, scenes, initializer=_init_worker, initargs=(user,),
+                        workers=settings.workers or default_workers(), desc="sec. 8.3 scenes", progress=progress)
     wall_s = time.perf_counter() - t0
     out_dir.mkdir(parents=True, exist_ok=True)
     # Every scene's outcome (trials, causes, warnings, stage times), for whoever chases a failure.
     (out_dir / "hitl_scenes.json").write_text(json.dumps([asdict(o) for o in outcomes], indent=1, default=float))
-    return section(outcomes, params, out_dir, wall_s, settings)
-
-
-def run_scenes(scenes: list[Scene], user: dict, workers: int, progress: bool = True) -> list[Outcome]:
-    from tqdm import tqdm
-
-    bar = tqdm(total=len(scenes), desc="sec. 8.3 scenes", unit="scene", disable=not progress)
-    outcomes: list[Outcome] = []
-    if workers <= 1 or len(scenes) <= 1:
-        pipeline = Pipeline(user)
-        for s in scenes:
-            outcomes.append(pipeline.run(s))
-            bar.update()
-    else:
-        # Spawned workers: each builds its own world and services (MuJoCo's renderer is not fork-safe),
-        # one OpenMP thread each, as the services run (README "Choices").
-        env = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-        os.environ.update({k: "1" for k in env})
-        try:
-            with ProcessPoolExecutor(min(workers, len(scenes)), mp_context=multiprocessing.get_context("spawn"),
-                                     initializer=_init_worker, initargs=(user,)) as pool:
-                for future in as_completed([pool.submit(_run_scene, s) for s in scenes]):
-                    outcomes.append(future.result())
-                    bar.update()
-        finally:
-            for k, v in env.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
-    bar.close()
-    return sorted(outcomes, key=lambda o: o.scene.index)
+    return section(outcomes, params, out_dir, wall_s, settings, workers=settings.workers or default_workers())
 
 
 MEASURES = (("translation", "translation_m", 1e3, "mm"), ("rotation", "rotation_rad", float(np.degrees(1.0)), "deg"),
@@ -494,7 +467,7 @@ def _sd(values) -> float:
 
 
 def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: float,
-            settings: EvalSettings) -> Section:
+            settings: EvalSettings, workers: int) -> Section:
     tests = wilcoxon(outcomes)
     cases = case_counts(outcomes, params)
     groups = group_table(outcomes)
@@ -519,7 +492,7 @@ def section(outcomes: list[Outcome], params: HitlParams, out_dir: Path, wall_s: 
     md = [
         f"`python -m experiments --only hitl{' --quick' if settings.quick else ''} --seed {settings.seed}`: "
         f"{len(outcomes)} scenes ({sum(len(o.scene.objects) == 1 for o in outcomes)} single objects, "
-        f"{sum(len(o.scene.objects) > 1 for o in outcomes)} clutter) in {wall_s:.0f} s with {params.workers} "
+        f"{sum(len(o.scene.objects) > 1 for o in outcomes)} clutter) in {wall_s:.0f} s with {workers} "
         f"process(es). Each scene: the two-view scan, the user's click on the target, the detector (path a) or, "
         f"when it finds no grasp, the segmentation and the default top-down grasp (path b1), the two-view fusion "
         f"and the refinement, all with their deployed settings; then the detector's grasp and the refined grasp "

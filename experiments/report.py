@@ -13,6 +13,7 @@ class EvalSettings:
     seed: int = 0                 # scene i of an experiment depends only on (seed, i)
     quick: bool = False           # a small run (CI smoke test, a first look): fewer objects and trials
     objects: tuple[str, ...] = () # extra objects: library names or user mesh files, added to each experiment's set
+    workers: int = 0              # trial processes; 0 = experiments.parallel.default_workers() (2 cores: 2)
 
 
 @dataclass
