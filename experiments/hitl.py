@@ -24,11 +24,10 @@ measures); and the cause of every failed pick.
 from __future__ import annotations
 
 import json
+import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-import time
-
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -97,7 +96,7 @@ class Attempt:
 @dataclass
 class Outcome:
     scene: Scene
-    path: str                           # a, b1, b2 (Fig. 7.1) or "failed" (perception or refinement)
+    path: str                           # a, b1, b2 (Fig. 7.1), or "failed" (the target not in view 0)
     detector: Attempt
     hitl: Attempt
     warnings: list[str] = field(default_factory=list)
@@ -126,7 +125,8 @@ def group_of(name: str, category: str) -> str:
 
 
 def make_scenes(settings: EvalSettings, params: HitlParams, user: dict) -> list[Scene]:
-    """Scene i depends only on (settings.seed, i)."""
+    """The scenes of a run: the list depends only on the seed and the objects, and each scene's seed
+    on (settings.seed, its index)."""
     from services.sim.objects import LIBRARY, make_object
 
     names = list(QUICK_OBJECTS) if settings.quick else [*LIBRARY, *user]
@@ -140,7 +140,7 @@ def make_scenes(settings: EvalSettings, params: HitlParams, user: dict) -> list[
     pool = [n for n in LIBRARY if n not in THIN] + list(user)
     for _ in range(params.clutter_scenes):
         k = int(rng.integers(params.clutter_objects[0], params.clutter_objects[1] + 1))
-        objects = tuple(rng.choice(pool, size=k, replace=False))
+        objects = tuple(str(n) for n in rng.choice(pool, size=k, replace=False))
         scenes.append(Scene(len(scenes), objects, _seed(settings.seed, len(scenes)), "clutter"))
     return scenes
 
