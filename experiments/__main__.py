@@ -12,6 +12,7 @@ from experiments.report import EvalSettings, write_report
 #: The experiments in report order: module name in experiments/ -> what it re-runs.
 EXPERIMENTS = {
     "score_vs_physics": "Fig. 8.2: random top-down grasps binned by score vs held and movement; scorers side by side; calibration",
+    "hitl": "sec. 8.3: detector-only vs HitL (refined) grasps on identical resets, failure causes",
 }
 
 DEFAULT_OUT = Path(__file__).parent / "results"

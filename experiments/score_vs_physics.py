@@ -37,8 +37,10 @@ from experiments.stats import N_SCORE_BINS, auc, bins, bootstrap_ci, quantile_bi
 
 TITLE = "Score vs physics (Fig. 8.2)"
 REPO = Path(__file__).resolve().parents[1]
-SCANNED_DIR = REPO.parent / "shared" / "objects"
-"""The scanned household objects (one folder each, ``collision_vhacd.obj`` in it), loaded as user meshes."""
+SCANNED_DIR = next((d for d in (REPO.parent / "shared" / "objects", REPO / "services" / "sim" / "assets" / "ycb")
+                    if d.is_dir()), REPO / "services" / "sim" / "assets" / "ycb")
+"""The scanned household objects (one folder each, ``collision_vhacd.obj`` in it), loaded as user meshes:
+the workplace's shared folder beside the repository, else the copies shipped for the data generator."""
 OBJECT_INSTANCE = 1
 """Instance id of the scene's one object in the renderer's ids (0 is the table)."""
 
@@ -326,8 +328,6 @@ def plot_fig82(numbers: dict, trials: list[dict], out_dir: Path) -> Path:
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     centres = (np.arange(N_SCORE_BINS) + 0.5) / N_SCORE_BINS
-    score = _column(trials, "score")
-    held = np.array([t["observed_success"] for t in trials], bool)
     for ax, key, title in ((axes[0], "bins_truth", "truth silhouette"), (axes[1], "bins_perception", "perception silhouette")):
         b = numbers[key]
         twin = ax.twinx()
