@@ -115,18 +115,17 @@ def test_missing_when_nothing_is_between_the_fingers():
     assert np.all(q.score == 0) and np.isnan(q.features).all()
 
 
-def test_coarse_search_steps_over_features_thinner_than_d_step():
-    # r = 120: 121 points, d_step = round(sqrt(120)) = 11 (eq. 3.6). At theta 0 point j is at
-    # column X0 - 60 + j. Columns 112..120 (j 12..20) lie between the coarse points of both ends.
-    thin, found = shapes.blank(), shapes.blank()
+def test_runs_thinner_than_the_coarse_step_are_found_exactly():
+    # Issue 13, defect 1 (failed before: d_step = round(sqrt(120)) = 11 stepped over this run).
+    # r = 120: at theta 0 point j of a line is at column X0 - 60 + j; a run at j 12..20 lies
+    # between the coarse points j = 11 and 22 of the text's search (eqs. 3.5-3.6).
+    thin = shapes.blank()
     thin[:, X0 - 60 + 12 : X0 - 60 + 21] = 1
-    found[:, X0 - 60 + 12 : X0 - 60 + 23] = 1  # j 12..22: the left coarse point j = 22 sees it
-    assert evaluate(thin, (X0, Y0, 0.0)).missing[0]
-    q = evaluate(found, (X0, Y0, 0.0))
-    # The fine backward searches find both ends of the run exactly.
+    q = evaluate(thin, (X0, Y0, 0.0))
+    assert not q.missing[0] and not q.collision[0]
     assert np.all(q.grasp_distance_px[0, LEFT] == -60 + 12)
-    assert np.all(q.grasp_distance_px[0, RIGHT] == -60 + 22)
-    assert q.features[0, D_T] == pytest.approx(abs(-48 - 38) / R_PX)
+    assert np.all(q.grasp_distance_px[0, RIGHT] == -60 + 20)
+    assert q.features[0, D_T] == pytest.approx(abs(-48 - 40) / R_PX)
 
 
 def test_secondary_contacts_follow_the_threshold():

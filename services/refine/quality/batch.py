@@ -1,18 +1,26 @@
-"""The quality measure of chapter 3 for N poses at once, vectorized with numpy.
+"""The quality measure of chapter 3 for N poses at once, vectorized with numpy and OpenCV.
 
-Same algorithm and results as reference.py. The work per pose is the dissertation's search
-(sec. 3.2.1): the two end points, the coarse points every d_step from each end, and up to d_step - 1
-points of fine backward search behind each coarse hit, all gathered in a few array operations;
-the high-level features are then reductions over the n lines.
+Same algorithm and results as reference.py. Every grasp line is read at every point, 1 px apart
+(sec. 3.2.1's points; its coarse d_step search is not used: see reference.py), from the left
+finger's outer face to the right one's, in one cv2.remap per chunk of poses; the outermost grasp
+points are then the first and last object pixel of each line, the collision indicator an object
+pixel under a finger (its end point or its swept thickness). The high-level features are
+reductions over the n lines.
 
-Layout: per-line arrays are (side, line, pose) and per-point arrays (point, ..., pose), the pose
-axis last, so that every reduction over points, lines or sides is an elementwise operation over
-long rows of poses (numpy reduces short trailing axes slowly). QualityBatch gets pose-first copies.
+Cost follows the poses, not the image: the mask is read only at the points the poses' lines
+cover (remap reads the caller's array in place: no crop, conversion or whole-image map), and the
+contact normals' windows only around the contact pixels (normals.window_sums_at). Validation
+costs a few whole-image passes in C (inputs.py).
+
+Layout: the search's arrays are (pose, line, point), what remap fills; the features' per-line
+arrays are (side, line, pose), the pose axis last, so that every reduction over lines or sides is
+an elementwise operation over long rows of poses. QualityBatch gets pose-first copies.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import threading
 
+import cv2
 import numpy as np
 
 from . import normals
@@ -25,115 +33,116 @@ from .params import (
     QualityParams,
 )
 from .projection import (
-    closing_offsets_px,
-    coarse_step,
     line_offsets_px,
     line_origins,
-    points_on_lines,
     pose_directions,
-    reach_px,
+    sample_points,
+    swept_offsets_px,
     to_gripper_frame,
 )
 from .result import LEFT, RIGHT, QualityBatch
 from .scoring import combined_score, feature_scores
 
-CHUNK_POINTS = 200_000
-"""Coarse points per inner step (poses x lines x points): big enough to amortize numpy's per-call
-cost, small enough for the temporaries to stay in cache; profiled (about 1000 poses at r = 120,
-n = 10), and bounds the memory whatever r and n are."""
+CHUNK_POINTS = 150_000
+"""Points read per inner step (poses x lines x points on a line): big enough to amortize numpy's
+per-call cost, small enough for the float32 maps to stay in cache; profiled (r = 120, n = 10:
+about 100 poses a step), and bounds the memory whatever r and n are."""
+
+MAX_REMAP_ROWS = 32_000
+"""cv2.remap refuses maps of 2**15 - 1 rows or more: a chunk holds at most this many lines."""
+
+
+_WORKSPACE = threading.local()
+
+
+def _buffers(n_rows: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, values, flipped) work arrays of (n_rows, n_points), kept per thread and reused: fresh
+    big arrays cost page faults on every chunk (measured here: 1.2 ms instead of 0.15 ms for the
+    points of 100 poses), and the maps are the largest arrays of a call."""
+    size = n_rows * n_points
+    held = getattr(_WORKSPACE, "arrays", None)
+    if held is None or held[0].size < size:
+        held = (np.empty(size, np.float32), np.empty(size, np.float32), np.empty(size, np.uint8), np.empty(size, np.uint8))
+        _WORKSPACE.arrays = held
+    return tuple(a[:size].reshape(n_rows, n_points) for a in held)
 
 
 def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
-                   params: QualityParams = DEFAULT_QUALITY) -> QualityBatch:
+                   params: QualityParams = DEFAULT_QUALITY, *, finger_thickness_px=None) -> QualityBatch:
     """Score N grasp poses on one silhouette (dissertation chapter 3).
 
     silhouette: (H, W) bool or uint8 array, nonzero = object (a binary mask: 0/1 or 0/255).
-    poses: (N, 3) array of (x_px = column, y_px = row, theta_rad), theta the angle of the closing
-        direction from the image +x axis towards +y; every centre inside the image.
+    poses: (N, 3) array of (x_px, y_px, theta_rad), theta the angle of the closing direction from
+        the image +x axis towards +y; every centre inside the image.
     open_width_px: r, the open gripper's width in the image; finger_width_px: w; n_lines: n in [1, w].
     params: the tunable values of the measure (thresholds of sec. 3.2.1 and 3.3).
+    finger_thickness_px: t, each finger's thickness along the closing direction; an object pixel
+        under it is a collision. None: the 2F-85's (services/core/gripper.py) at the scale of r,
+        r being the projected stroke. 0: only the line ends are checked, as in sec. 3.2.1.
 
     Returns a :class:`QualityBatch`. Raises :class:`QualityInputError` (a ValueError) on bad input.
     """
-    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines)
+    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines, finger_thickness_px)
     r, w = inputs.open_width_px, inputs.finger_width_px
     dw = line_offsets_px(w, inputs.n_lines)
-    out = QualityBatch.allocate(inputs.poses, dw, r, w)
+    out = QualityBatch.allocate(inputs.poses, dw, r, w, inputs.finger_thickness_px)
     if len(inputs.poses) == 0:
         return out
-    canvas = _Canvas.around(inputs.silhouette, inputs.poses, reach_px(r, w))
-    plan = _SearchPlan.for_line(closing_offsets_px(r))
+    dr, steps = swept_offsets_px(r, inputs.finger_thickness_px)
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
-    chunk = max(1, CHUNK_POINTS // (inputs.n_lines * plan.coarse.size))
+    chunk = max(1, min(CHUNK_POINTS // (inputs.n_lines * len(dr)), MAX_REMAP_ROWS // inputs.n_lines))
     for start in range(0, len(inputs.poses), chunk):
         rows = slice(start, start + chunk)
-        _evaluate_chunk(canvas, plan, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows, params)
+        _evaluate_chunk(inputs.image, dr, steps, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows, params)
     return out
 
 
-@dataclass(frozen=True)
-class _Canvas:
-    """The part of the silhouette the poses can reach, within the image and a zero border of the
-    normal window's radius around it. A point beyond the canvas is clipped onto that border, which
-    is background, so every grasp point and normal window is read without bounds checks and the
-    canvas never outgrows the image, whatever the gripper's size."""
+def _evaluate_chunk(image, dr, steps, poses, cos_t, sin_t, out: QualityBatch, rows: slice,
+                    params: QualityParams) -> None:
+    dw = out.line_offset_px
+    n_poses, n_lines, n_points = len(poses), len(dw), len(dr)
+    ox, oy = line_origins(poses[:, 0, None], poses[:, 1, None], cos_t[:, None], sin_t[:, None], dw)  # (M, n)
 
-    mask: np.ndarray  # flat uint8 (0/1) of the canvas
-    sum_x: np.ndarray  # flat float32 window sums of eqs. (3.9)-(3.10)
-    sum_y: np.ndarray
-    x_range: tuple[int, int]  # first and last image column the canvas covers
-    y_range: tuple[int, int]  # first and last image row
+    # Every point of every line, left finger's outer face to the right one's: (M * n, points).
+    px, py, values, flipped = _buffers(n_poses * n_lines, n_points)
+    shape = (n_poses, n_lines, n_points)
+    sample_points(ox[:, :, None], oy[:, :, None], cos_t[:, None, None], sin_t[:, None, None], dr,
+                  out=(px.reshape(shape), py.reshape(shape)))
+    cv2.remap(image, px, py, cv2.INTER_NEAREST, dst=values, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
-    @classmethod
-    def around(cls, mask: np.ndarray, poses: np.ndarray, reach: int) -> "_Canvas":
-        height, width = mask.shape
-        border = normals.WINDOW_RADIUS
-        x0 = max(int(np.floor(poses[:, 0].min())) - reach - border, -border)
-        y0 = max(int(np.floor(poses[:, 1].min())) - reach - border, -border)
-        x1 = min(int(np.ceil(poses[:, 0].max())) + reach + border, width - 1 + border)
-        y1 = min(int(np.ceil(poses[:, 1].max())) + reach + border, height - 1 + border)
-        canvas = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
-        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
-        canvas[cy0 - y0 : cy1 - y0 + 1, cx0 - x0 : cx1 - x0 + 1] = mask[cy0 : cy1 + 1, cx0 : cx1 + 1]
-        sum_x, sum_y = normals.window_sum_maps(canvas)
-        return cls(canvas.ravel(), sum_x.ravel(), sum_y.ravel(), (x0, x1), (y0, y1))
+    # The first and last object pixel of each line: the outermost grasp points (sec. 3.2.1).
+    first = values.argmax(axis=1)
+    last = n_points - 1 - cv2.flip(values, 1, dst=flipped).argmax(axis=1)
+    line_index = np.arange(len(first))
+    hit = values[line_index, first] != 0
 
-    def index(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Flat canvas index of the pixel nearest to image points (x, y). Overwrites px and py."""
-        (x0, x1), (y0, y1) = self.x_range, self.y_range
-        np.clip(np.rint(px, out=px), x0, x1, out=px)
-        np.clip(np.rint(py, out=py), y0, y1, out=py)
-        stride = x1 - x0 + 1
-        py *= stride
-        py += px
-        py -= y0 * stride + x0  # still exact: whole numbers far below 2**53
-        return py.astype(np.intp)
+    # Collision indicator I_c: an object pixel under a finger, at its line end (sec. 3.2.1) or
+    # within its thickness (swept: a finger lands on what lies there).
+    under_finger = hit & ((first <= steps) | (last >= n_points - 1 - steps))
+    collision = under_finger.reshape(n_poses, n_lines).any(axis=1)
+    out.collision[rows] = collision
+    free = np.flatnonzero(~collision)
+    if free.size == 0:
+        return
 
-    def on_object(self, origin_x, origin_y, cos_t, sin_t, dr) -> np.ndarray:
-        """Pixel values (bool) at the points dr along lines from the given centres (broadcast)."""
-        return self.mask[self.index(*points_on_lines(origin_x, origin_y, cos_t, sin_t, dr))].view(bool)
+    # GRPV (eq. 3.4) and the grasp points, (side, line, pose) for the free poses.
+    pick = (free[:, None] * n_lines + np.arange(n_lines)).ravel()  # their lines, pose-major
+    grasp_j = np.stack([first[pick], last[pick]]).reshape(2, free.size, n_lines).transpose(0, 2, 1)
+    has_point = np.broadcast_to(hit[pick].reshape(free.size, n_lines).T, grasp_j.shape)
+    line_rows = pick.reshape(free.size, n_lines).T  # (n, F)
+    gx, gy = px[line_rows, grasp_j], py[line_rows, grasp_j]  # (2, n, F) float32
+    distance = np.where(has_point, dr[grasp_j], np.nan)
+    at = rows.start + free
+    out.grasp_distance_px[at] = distance.transpose(2, 0, 1)
+    out.grasp_point_px[at] = np.where(has_point[..., None], np.stack([gx, gy], axis=-1), np.nan).transpose(2, 0, 1, 3)
+    valid = has_point[0].any(axis=0)  # a line with an object pixel has one on both sides
+    out.missing[at] = ~valid
 
-
-@dataclass(frozen=True)
-class _SearchPlan:
-    """The points of a grasp line the search reads, as indices j into dr (sec. 3.2.1, eqs. 3.5-3.6):
-    the coarse points every d_step from the left end (j = d_step, 2 d_step, ...) and from the right
-    end, and the d_step - 1 points behind a coarse hit (the next one back is the previous coarse
-    point or the end point, a 0: the fine search ends there at the latest)."""
-
-    dr: np.ndarray  # (J + 1,) dr_j
-    coarse: np.ndarray  # (K, 2): the k-th coarse point from the left end, from the right end
-    behind: np.ndarray  # (d_step - 1, 2): offsets from a coarse hit back towards each end
-    toward_end: np.ndarray  # (2,): -1 (left), +1 (right)
-
-    @classmethod
-    def for_line(cls, dr: np.ndarray) -> "_SearchPlan":
-        last = len(dr) - 1
-        step = coarse_step(last)
-        coarse = np.arange(step, last, step)  # K >= 1 since r > 1
-        toward_end = np.array([-1, 1])
-        behind = np.arange(1, step)[:, None] * toward_end
-        return cls(dr, np.stack([coarse, last - coarse], axis=1), behind, toward_end)
+    v = np.flatnonzero(valid)
+    if v.size:
+        pixel = np.rint(gx[..., v]).astype(np.intp), np.rint(gy[..., v]).astype(np.intp)
+        _features(image, out, at[v], distance[..., v], has_point[..., v], pixel, cos_t[free[v]], sin_t[free[v]],
+                  params)
 
 
 def _first_true(mask: np.ndarray, axis: int) -> np.ndarray:
@@ -150,48 +159,9 @@ def _last_true(mask: np.ndarray, axis: int) -> np.ndarray:
     return (mask * rank).max(axis=axis, initial=0) - 1
 
 
-def _evaluate_chunk(canvas: _Canvas, plan: _SearchPlan, poses, cos_t, sin_t, out: QualityBatch, rows: slice,
-                    params: QualityParams) -> None:
-    dw = out.line_offset_px
-    ox, oy = line_origins(poses[:, 0], poses[:, 1], cos_t, sin_t, dw[:, None])  # (n, M)
-
-    # Collision indicator I_c: an end point on the object; the search stops there (sec. 3.2.1).
-    ends = canvas.on_object(ox, oy, cos_t, sin_t, plan.dr[[0, -1]][:, None, None])  # (2, n, M)
-    collision = ends.any(axis=(0, 1))
-    out.collision[rows] = collision
-    free = np.flatnonzero(~collision)
-    ox, oy, cos_t, sin_t = ox[:, free], oy[:, free], cos_t[free], sin_t[free]
-
-    # Coarse search from both ends, every d_step points: (K, 2, n, F).
-    coarse = canvas.on_object(ox, oy, cos_t, sin_t, plan.dr[plan.coarse][:, :, None, None])
-    first = _first_true(coarse, axis=0)  # (2, n, F); K where the line has no grasp point
-    has_point = first < len(plan.coarse)
-    grasp_j = plan.coarse[np.minimum(first, len(plan.coarse) - 1), np.arange(2)[:, None, None]]
-
-    # Fine backward search on the lines that have a coarse hit: step back until the first 0.
-    side, line, pose = np.nonzero(has_point)
-    behind_j = grasp_j[side, line, pose] + plan.behind[:, side]  # (d_step - 1, T)
-    values = canvas.on_object(ox[line, pose], oy[line, pose], cos_t[pose], sin_t[pose], plan.dr[behind_j])
-    grasp_j[side, line, pose] += _first_true(~values, axis=0) * plan.toward_end[side]
-
-    # GRPV (eq. 3.4) and the grasp points.
-    gx, gy = points_on_lines(ox, oy, cos_t, sin_t, plan.dr[grasp_j])  # (2, n, F)
-    distance = np.where(has_point, plan.dr[grasp_j], np.nan)
-    at = rows.start + free
-    out.grasp_distance_px[at] = distance.transpose(2, 0, 1)
-    out.grasp_point_px[at] = np.where(has_point[..., None], np.stack([gx, gy], axis=-1), np.nan).transpose(2, 0, 1, 3)
-    pixel = canvas.index(gx, gy)
-    valid = has_point.any(axis=1).all(axis=0)
-    out.missing[at] = ~valid
-
-    v = np.flatnonzero(valid)
-    if v.size:
-        _features(canvas, out, at[v], distance[..., v], has_point[..., v], pixel[..., v], cos_t[v], sin_t[v], params)
-
-
-def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
+def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
     """High-level features (sec. 3.2.2) and the score (sec. 3.3) of V poses with grasp points on
-    both sides. Per-line arrays are (side, line, V); ``pixel`` is the grasp points' canvas index."""
+    both sides. Per-line arrays are (side, line, V); ``pixel`` is the grasp points' (cols, rows)."""
     dw = out.line_offset_px[:, None]  # (n, 1)
     line = np.arange(len(dw))[:, None]
     d_l, d_r = distance[LEFT], distance[RIGHT]  # (n, V)
@@ -213,9 +183,9 @@ def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, param
 
     # Contact normals, eq. (3.8), at the contact pixels; a symmetric window faces the finger.
     facing = np.array([-1.0, 1.0])[:, None, None]  # -F^e in {G} x, per side
-    nx, ny = normals.unit_normals(
-        canvas.sum_x[pixel].astype(np.float64), canvas.sum_y[pixel].astype(np.float64), facing * cos_t, facing * sin_t
-    )
+    sum_x, sum_y = np.zeros(contact.shape), np.zeros(contact.shape)
+    sum_x[contact], sum_y[contact] = normals.window_sums_at(image, pixel[0][contact], pixel[1][contact])
+    nx, ny = normals.unit_normals(sum_x, sum_y, facing * cos_t, facing * sin_t)
     out.normal[rows] = np.where(contact[..., None], np.stack([nx, ny], axis=-1), np.nan).transpose(2, 0, 1, 3)
 
     # Contact angles, eq. (3.16): angle between F^e and -N, signed by N_y in {G}.
@@ -225,8 +195,10 @@ def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, param
     out.contact_angle_deg[rows] = np.where(contact, beta, np.nan).transpose(2, 0, 1)
 
     # Type-I slippage, eqs. (3.17)-(3.18).
-    beta_sum = beta.sum(axis=1)  # (2, V)
-    slippage_indicator = np.abs(beta).sum(axis=1) - np.abs(beta_sum)
+    # Summed line by line (cumsum is sequential whatever the layout, as the reference's sum; a
+    # plain sum may pair terms differently for one pose than for many, changing the last bit).
+    beta_sum = np.cumsum(beta, axis=1)[:, -1]  # (2, V)
+    slippage_indicator = np.cumsum(np.abs(beta), axis=1)[:, -1] - np.abs(beta_sum)
     mean_abs = np.abs(beta_sum / contact.sum(axis=1))
     slip_angle = np.where(slippage_indicator <= SLIPPAGE_INDICATOR_ZERO_TOL_DEG, mean_abs, 0.0).sum(axis=0) / 2
 

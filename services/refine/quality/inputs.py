@@ -1,13 +1,16 @@
 """The one place where the inputs of the quality measure are checked."""
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
-from .params import MAX_WIDTH_PX
+from .params import MAX_IMAGE_SIDE_PX, MAX_WIDTH_PX
+from .projection import default_finger_thickness_px
 
 
 class QualityInputError(ValueError):
@@ -24,16 +27,25 @@ class QualityInputError(ValueError):
 class QualityInputs:
     """Inputs after validation.
 
-    silhouette: (H, W) bool, True = object; pixel (row, col) covers x = col, y = row.
+    image: (H, W) uint8, C-contiguous, 0 = background, nonzero = object: the caller's mask itself
+        (a bool mask viewed as uint8), never copied, so that a call costs what its poses read.
     poses: (N, 3) float64 (x_px, y_px, theta_rad), every centre inside the image.
     open_width_px: r; finger_width_px: w; n_lines: n (1 <= n <= w).
+    finger_thickness_px: t, each finger's thickness along the closing direction (>= 0).
     """
 
-    silhouette: np.ndarray
+    image: np.ndarray
     poses: np.ndarray
     open_width_px: float
     finger_width_px: float
     n_lines: int
+    finger_thickness_px: float
+
+    @functools.cached_property
+    def silhouette(self) -> np.ndarray:
+        """(H, W) bool, True = object; pixel (row, col) covers x = col, y = row (a whole-image pass,
+        made only when asked: the reference and the drawings use it, the batch path does not)."""
+        return self.image != 0
 
 
 def _describe(a: np.ndarray) -> str:
@@ -52,7 +64,8 @@ def _width(field: str, value: object, above_px: float, why: str) -> float:
 
 
 def validate_inputs(
-    silhouette: object, poses: object, open_width_px: object, finger_width_px: object, n_lines: object
+    silhouette: object, poses: object, open_width_px: object, finger_width_px: object, n_lines: object,
+    finger_thickness_px: object = None,
 ) -> QualityInputs:
     """Check every input of :func:`evaluate_batch` and return them normalized.
 
@@ -61,8 +74,12 @@ def validate_inputs(
     0 and one other value: 0/1 or 0/255 masks); poses that are not an (N, 3) real array, hold a
     non-finite value or put a centre outside the image (x in [0, W - 1], y in [0, H - 1]); widths
     that are not finite numbers > 0 (the open width > 1 px) or exceed MAX_WIDTH_PX; n_lines that
-    is not an integer in [1, finger_width_px]. ``field`` is the argument's name, or for one pose
-    entry ``poses[k, column]``.
+    is not an integer in [1, finger_width_px]; a finger thickness that is not a finite number of
+    pixels in [0, MAX_WIDTH_PX] (None: the gripper's, at the scale of r). ``field`` is the
+    argument's name, or for one pose entry ``poses[k, column]``.
+
+    Cheap on big images: a few whole-image passes in C (max, and for a 0/255 mask one range test),
+    no conversion or copy of the mask.
     """
     if not isinstance(silhouette, np.ndarray):
         raise QualityInputError("silhouette", type(silhouette).__name__, "must be a numpy array")
@@ -70,24 +87,25 @@ def validate_inputs(
         raise QualityInputError("silhouette", _describe(silhouette), "must be an (H, W) bool or uint8 array")
     if silhouette.size == 0:
         raise QualityInputError("silhouette", _describe(silhouette), "is empty")
+    if max(silhouette.shape) > MAX_IMAGE_SIDE_PX:
+        raise QualityInputError("silhouette", _describe(silhouette), f"must be at most {MAX_IMAGE_SIDE_PX} px a side")
+    image = np.ascontiguousarray(silhouette).view(np.uint8)
     if silhouette.dtype == np.uint8:
-        on_value = int(silhouette.max())
+        on_value = int(image.max())
         if on_value == 0:
             raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
-        stray = np.flatnonzero((silhouette != 0) & (silhouette != on_value))
-        if stray.size:
-            row, col = divmod(int(stray[0]), silhouette.shape[1])
-            raise QualityInputError(
-                "silhouette",
-                f"value {int(silhouette[row, col])} at row {row}, col {col} beside 0 and {on_value}",
-                "must be binary (0 and one object value)",
-            )
-        mask = silhouette != 0
-    else:
-        mask = silhouette
-        if not mask.any():
-            raise QualityInputError("silhouette", "no True pixel", "is empty: it has no object pixel")
-    height, width = mask.shape
+        if on_value > 1:  # a 0/1 mask is binary by its maximum alone
+            stray = cv2.inRange(image, 1, on_value - 1)
+            if cv2.hasNonZero(stray):
+                row, col = divmod(int(np.flatnonzero(stray)[0]), image.shape[1])
+                raise QualityInputError(
+                    "silhouette",
+                    f"value {int(image[row, col])} at row {row}, col {col} beside 0 and {on_value}",
+                    "must be binary (0 and one object value)",
+                )
+    elif not cv2.hasNonZero(image):
+        raise QualityInputError("silhouette", "no True pixel", "is empty: it has no object pixel")
+    height, width = image.shape
 
     try:
         given = np.asarray(poses)
@@ -118,4 +136,14 @@ def validate_inputs(
     n = int(n_lines)
     if not 1 <= n <= w:
         raise QualityInputError("n_lines", repr(n_lines), f"must lie in [1, finger_width_px = {w:g}]")
-    return QualityInputs(silhouette=mask, poses=poses, open_width_px=r, finger_width_px=w, n_lines=n)
+    if finger_thickness_px is None:
+        t = default_finger_thickness_px(r)
+    else:
+        if isinstance(finger_thickness_px, bool) or not isinstance(finger_thickness_px, numbers.Real):
+            raise QualityInputError("finger_thickness_px", repr(finger_thickness_px), "must be a real number of pixels")
+        t = float(finger_thickness_px)
+        if not (math.isfinite(t) and 0.0 <= t <= MAX_WIDTH_PX):
+            raise QualityInputError("finger_thickness_px", repr(finger_thickness_px),
+                                    f"must be a finite number of pixels in [0, {MAX_WIDTH_PX:g}]")
+    return QualityInputs(image=image, poses=poses, open_width_px=r, finger_width_px=w, n_lines=n,
+                         finger_thickness_px=t)

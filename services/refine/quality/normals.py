@@ -18,6 +18,13 @@ WINDOW_X0 = np.tile(_OFFSETS, (NORMAL_WINDOW_SIZE, 1))
 WINDOW_Y0 = WINDOW_X0.T.copy()
 """M_y0 of eq. (3.12): the y (row) offset of each window entry."""
 _WEIGHTS = np.rint(NORMAL_WINDOW_WEIGHTS * NORMAL_WEIGHT_SCALE)  # integers: exact sums
+_WEIGHTED_OFFSETS = np.stack([(WINDOW_X0 * _WEIGHTS).ravel(), (WINDOW_Y0 * _WEIGHTS).ravel()], axis=1)  # (m*m, 2)
+
+MAP_AREA_PER_PIXEL = 8
+"""[choice] window_sums_at sums each window by itself (49 reads per pixel asked) unless the crop
+around the asked pixels has at most this many pixels per asked pixel; then two filter2D maps over
+the crop are cheaper (measured here: filter2D about 8x cheaper per pixel than a numpy gather of
+one window entry). Both give the same integers."""
 
 
 def window_sum(mask: np.ndarray, col: int, row: int) -> tuple[float, float]:
@@ -41,6 +48,33 @@ def window_sum_maps(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for offset in (WINDOW_X0, WINDOW_Y0)
     ]
     return sums[0], sums[1]
+
+
+def window_box(cols: np.ndarray, rows: np.ndarray) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1), inclusive: the pixels the windows centred on (cols, rows) cover."""
+    return (int(cols.min()) - WINDOW_RADIUS, int(rows.min()) - WINDOW_RADIUS,
+            int(cols.max()) + WINDOW_RADIUS, int(rows.max()) + WINDOW_RADIUS)
+
+
+def window_sums_at(image: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(sum M_x, sum M_y) of eqs. (3.9)-(3.10) at the pixels (cols, rows) of a 0/nonzero image,
+    as float64 (exact integers, equal to window_sum's). Reads only window_box(cols, rows): the
+    windows are taken from a zero-padded crop, never from maps over the whole image."""
+    if cols.size == 0:
+        return np.zeros(0), np.zeros(0)
+    height, width = image.shape
+    x0, y0, x1, y1 = window_box(cols, rows)
+    crop = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
+    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
+    np.not_equal(image[cy0 : cy1 + 1, cx0 : cx1 + 1], 0, out=crop[cy0 - y0 : cy1 - y0 + 1, cx0 - x0 : cx1 - x0 + 1].view(bool))
+    if crop.size <= MAP_AREA_PER_PIXEL * cols.size:
+        sum_x, sum_y = window_sum_maps(crop)
+        return sum_x[rows - y0, cols - x0].astype(np.float64), sum_y[rows - y0, cols - x0].astype(np.float64)
+    stride = crop.shape[1]
+    centre = (rows - y0) * stride + (cols - x0)
+    windows = crop.ravel()[centre.ravel()[:, None] + (WINDOW_Y0 * stride + WINDOW_X0).ravel()]  # (P, m*m)
+    sums = windows @ _WEIGHTED_OFFSETS
+    return sums[:, 0].reshape(cols.shape), sums[:, 1].reshape(cols.shape)
 
 
 def unit_normals(sum_x, sum_y, fallback_x, fallback_y):

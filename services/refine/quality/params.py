@@ -54,6 +54,10 @@ FORCE_PLACEMENT_KNOT_SCORES = (1.0, 0.75, 0.0)
 """The scores at FORCE_PLACEMENT_KNOTS_W (sec. 3.3)."""
 
 # --- input limits -------------------------------------------------------------------------------------
+MAX_IMAGE_SIDE_PX = 32_766
+"""[choice] silhouettes larger than this a side are refused: the batch path samples the mask with
+OpenCV's remap, which holds pixel coordinates in 16-bit integers (below 2**15 - 1)."""
+
 MAX_WIDTH_PX = 10_000.0
 """[choice] open and finger widths above this are refused: more than twice a 4K image's diagonal,
 so no real projection, while the work per pose grows with the width."""

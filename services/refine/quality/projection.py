@@ -15,6 +15,8 @@ import math
 
 import numpy as np
 
+from services.core.gripper import GRIPPER
+
 
 def line_offsets_px(finger_width_px: float, n_lines: int) -> np.ndarray:
     """(n,) dw_i of eq. (3.3): the {G} y coordinate of grasp line i = 1..n, increasing with i.
@@ -34,10 +36,29 @@ def closing_offsets_px(open_width_px: float) -> np.ndarray:
     return -open_width_px / 2 + np.arange(n_steps + 1) * (open_width_px / n_steps)
 
 
-def coarse_step(n_steps: int) -> int:
-    """d_step of the coarse intersection search, in points: sqrt of the search length, the
-    minimiser of the search count N_max = r / d_step + d_step - 1 (eqs. 3.5, 3.6)."""
-    return max(1, round(math.sqrt(n_steps)))
+def finger_steps(open_width_px: float, finger_thickness_px: float) -> int:
+    """T: the points a finger's thickness covers beyond its grasp line's end, at the line's own
+    spacing r / J (so the finger's outer face lies T steps out: its thickness rounded up)."""
+    n_steps = max(1, math.ceil(open_width_px))
+    return math.ceil(finger_thickness_px * n_steps / open_width_px - 1e-9)
+
+
+def swept_offsets_px(open_width_px: float, finger_thickness_px: float) -> tuple[np.ndarray, int]:
+    """(dr, T): the {G} x coordinates the search reads on every grasp line, from the left finger's
+    outer face to the right one's, spaced like closing_offsets_px; dr[T] = -r/2 and dr[-T - 1] =
+    +r/2 are the line's ends (the fingers' inner faces), dr[:T + 1] and dr[-T - 1:] lie under the
+    fingers (the thickness swept for the collision indicator)."""
+    inner = closing_offsets_px(open_width_px)
+    n_steps = len(inner) - 1
+    steps = finger_steps(open_width_px, finger_thickness_px)
+    j = np.arange(-steps, n_steps + steps + 1)
+    return -open_width_px / 2 + j * (open_width_px / n_steps), steps
+
+
+def default_finger_thickness_px(open_width_px: float) -> float:
+    """The finger thickness (pad plus link along {G} x, services/core/gripper.py) at the inputs'
+    scale: r is the projected stroke, so one metre is r / stroke pixels."""
+    return open_width_px * GRIPPER.finger_thickness_m / GRIPPER.stroke_m
 
 
 def pose_directions(theta_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -60,11 +81,26 @@ def points_on_lines(origin_x, origin_y, cos_t, sin_t, dr):
     return origin_x + dr * cos_t, origin_y + dr * sin_t
 
 
+def sample_points(origin_x, origin_y, cos_t, sin_t, dr, out=None):
+    """The image points the search reads, in float32: origin + dr * (cos, sin), every operand
+    rounded to float32 first, one multiply and one add per coordinate. The batch path (through
+    cv2.remap) and the reference compute these same IEEE operations, so both read the same pixel:
+    the nearest one, ties to even (np.rint and OpenCV's INTER_NEAREST agree). ``out``: an optional
+    pair of float32 arrays of the broadcast shape to write into (the batch path reuses them)."""
+    f32 = np.float32
+    dr = np.asarray(dr, f32)
+    x_out, y_out = out if out is not None else (None, None)
+    return (np.add(np.asarray(origin_x, f32), dr * np.asarray(cos_t, f32), out=x_out),
+            np.add(np.asarray(origin_y, f32), dr * np.asarray(sin_t, f32), out=y_out))
+
+
 def to_gripper_frame(vx, vy, cos_t, sin_t):
     """Image vector (vx, vy) in {G} coordinates: R(theta)^T v."""
     return vx * cos_t + vy * sin_t, vy * cos_t - vx * sin_t
 
 
-def reach_px(open_width_px: float, finger_width_px: float) -> int:
-    """Whole pixels from a pose centre to the farthest pixel any of its grasp points can round to."""
-    return math.ceil(math.hypot(open_width_px / 2, finger_width_px / 2)) + 1
+def reach_px(open_width_px: float, finger_width_px: float, finger_thickness_px: float = 0.0) -> int:
+    """Whole pixels from a pose centre to the farthest pixel any point the search reads (grasp
+    lines and the fingers' swept thickness) can round to."""
+    dr = swept_offsets_px(open_width_px, finger_thickness_px)[0][-1]
+    return math.ceil(math.hypot(dr, finger_width_px / 2)) + 1

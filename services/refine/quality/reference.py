@@ -2,6 +2,18 @@
 
 This is the readable reference: the batch path (batch.py) must give the same results. It is slow
 (pure Python loops over lines and points); use :func:`services.refine.quality.evaluate_batch`.
+
+Where it departs from the text of sec. 3.2.1, and why (issue 13, defects 1 and 2):
+- The outermost intersections are searched with step 1 from each end, not with the coarse step
+  d_step = sqrt(r) of eqs. (3.5)-(3.6) and a fine search back. The coarse search only finds runs
+  of object pixels at least d_step long: it steps over a wall thinner than that (a cup's 4 px wall
+  at d_step = 10 px) and returns the far wall's inner face, or nothing. The result is now exact on
+  the line's 1 px points; eqs. (3.5)-(3.6) only ever bounded the cost, which batch.py now keeps
+  low by reading every point of all lines in one vectorized pass.
+- The collision indicator looks at every point under each finger, from its grasp line's end out
+  through the finger's thickness t, not at the end point alone: a finger whose outer part lands
+  on the object (a cup's rim just outside the line's end, a neighbouring part) stops there as
+  surely as one whose inner face does. With t = 0 it is the end-point test of the text.
 """
 from __future__ import annotations
 
@@ -19,12 +31,11 @@ from .params import (
     QualityParams,
 )
 from .projection import (
-    closing_offsets_px,
-    coarse_step,
     line_offsets_px,
     line_origins,
-    points_on_lines,
     pose_directions,
+    sample_points,
+    swept_offsets_px,
     to_gripper_frame,
 )
 from .result import LEFT, RIGHT, QualityBatch
@@ -35,34 +46,39 @@ CLOSING_FORCE_G = {LEFT: (1.0, 0.0), RIGHT: (-1.0, 0.0)}
 
 
 def evaluate_reference(silhouette, poses, open_width_px, finger_width_px, n_lines,
-                       params: QualityParams = DEFAULT_QUALITY) -> QualityBatch:
+                       params: QualityParams = DEFAULT_QUALITY, *, finger_thickness_px=None) -> QualityBatch:
     """Same contract as :func:`services.refine.quality.evaluate_batch`, one pose at a time."""
-    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines)
+    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines, finger_thickness_px)
     dw = line_offsets_px(inputs.finger_width_px, inputs.n_lines)
-    out = QualityBatch.allocate(inputs.poses, dw, inputs.open_width_px, inputs.finger_width_px)
+    out = QualityBatch.allocate(inputs.poses, dw, inputs.open_width_px, inputs.finger_width_px,
+                                inputs.finger_thickness_px)
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
+    dr, steps = swept_offsets_px(inputs.open_width_px, inputs.finger_thickness_px)
     for k, (x, y, _) in enumerate(inputs.poses):
-        _evaluate_pose(inputs.silhouette, x, y, cos_t[k], sin_t[k], inputs.open_width_px, dw, out, k, params)
+        _evaluate_pose(inputs.silhouette, x, y, cos_t[k], sin_t[k], inputs.open_width_px, dr, steps, dw, out, k,
+                       params)
     return out
 
 
-def _on_object(mask: np.ndarray, px: float, py: float) -> bool:
-    """The pixel value at an image point (nearest pixel); beyond the image is background."""
-    col, row = int(np.rint(px)), int(np.rint(py))
-    return 0 <= row < mask.shape[0] and 0 <= col < mask.shape[1] and bool(mask[row, col])
+def _on_object(mask: np.ndarray, px: np.ndarray, py: np.ndarray) -> list[bool]:
+    """The pixel values at image points (the nearest pixel, ties to even); beyond the image is
+    background."""
+    cols, rows = np.rint(px).astype(int), np.rint(py).astype(int)
+    inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
+    values = np.zeros(len(cols), bool)
+    values[inside] = mask[rows[inside], cols[inside]]
+    return values.tolist()
 
 
-def _outermost_intersection(on_object, start: int, direction: int, step: int, last: int) -> int | None:
-    """Index j of the outermost grasp point seen from the end point ``start`` (sec. 3.2.1): a coarse
-    search inwards with step d_step for a point of value 1, then a fine backward search with step 1
-    to where the run of 1s begins (its outward neighbour is 0: [0, 1, ...]). None: no grasp point."""
-    j = start + direction * step
-    while 0 < j < last:
+def _outermost_intersection(on_object, start: int, direction: int, end: int) -> int | None:
+    """Index j of the outermost grasp point seen from the line end ``start`` (sec. 3.2.1): the
+    first point of value 1 met going inwards with step 1 (its outward neighbour is 0: [0, 1, ...]),
+    before the other end ``end``. None: no grasp point."""
+    j = start + direction
+    while min(start, end) < j < max(start, end):
         if on_object(j):
-            while on_object(j - direction):  # stops at the previous coarse point at the latest
-                j -= direction
             return j
-        j += direction * step
+        j += direction
     return None
 
 
@@ -73,29 +89,33 @@ def _angle_deg(u, v) -> float:
     return math.degrees(np.arctan2(abs(cross), dot))
 
 
-def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dw, out: QualityBatch, k: int,
+def _evaluate_pose(mask, x, y, cos_t, sin_t, open_width_px, dr, steps, dw, out: QualityBatch, k: int,
                    params: QualityParams) -> None:
+    """dr: the points read on a line, from the left finger's outer face to the right one's;
+    dr[steps] = -r/2 and dr[-steps - 1] = +r/2 are the line's ends."""
     n_lines = len(dw)
-    dr = closing_offsets_px(open_width_px)
-    last = len(dr) - 1
-    step = coarse_step(last)
+    left_end, right_end = steps, len(dr) - 1 - steps
     origins = [line_origins(x, y, cos_t, sin_t, dw[i]) for i in range(n_lines)]
 
-    def point(i: int, j: int):
-        return points_on_lines(*origins[i], cos_t, sin_t, dr[j])
+    points = [sample_points(*origins[i], cos_t, sin_t, dr) for i in range(n_lines)]  # (x, y) per line
 
-    # Collision indicator I_c (sec. 3.2.1): an end point of a grasp line on the object means a
-    # finger lands on it; the extraction stops.
-    if any(_on_object(mask, *point(i, 0)) or _on_object(mask, *point(i, last)) for i in range(n_lines)):
+    def point(i: int, j: int):
+        return points[i][0][j], points[i][1][j]
+
+    on_line = [_on_object(mask, *points[i]) for i in range(n_lines)]  # the value at each point
+
+    # Collision indicator I_c (sec. 3.2.1): an object pixel under a finger (its line end or its
+    # thickness beyond) means the finger lands on the object; the extraction stops.
+    under_fingers = [*range(0, left_end + 1), *range(right_end, len(dr))]
+    if any(on_line[i][j] for i in range(n_lines) for j in under_fingers):
         out.collision[k] = True
         return
 
     # GRPV, eq. (3.4): the outermost intersection of every line on each side.
     grasp_j = {LEFT: [], RIGHT: []}
     for i in range(n_lines):
-        on_line = lambda j, i=i: _on_object(mask, *point(i, j))  # noqa: E731
-        grasp_j[LEFT].append(_outermost_intersection(on_line, 0, +1, step, last))
-        grasp_j[RIGHT].append(_outermost_intersection(on_line, last, -1, step, last))
+        grasp_j[LEFT].append(_outermost_intersection(on_line[i].__getitem__, left_end, +1, right_end))
+        grasp_j[RIGHT].append(_outermost_intersection(on_line[i].__getitem__, right_end, -1, left_end))
     lines = {e: [i for i in range(n_lines) if grasp_j[e][i] is not None] for e in (LEFT, RIGHT)}
     d = {e: {i: dr[grasp_j[e][i]] for i in lines[e]} for e in (LEFT, RIGHT)}
     for e in (LEFT, RIGHT):

@@ -26,7 +26,8 @@ class QualityBatch:
     score: np.ndarray
     """(N,) float64 in [0, 1], eq. (3.21); 0 where ``collision`` or ``missing``."""
     collision: np.ndarray
-    """(N,) bool, I_c: an end point of a grasp line lies on the object (sec. 3.2.1)."""
+    """(N,) bool, I_c: an object pixel lies under a finger: at a grasp line's end (sec. 3.2.1) or
+    within the finger's thickness beyond it (``finger_thickness_px``, swept along each line)."""
     missing: np.ndarray
     """(N,) bool, I_m: a side has no grasp point on any line (and no collision) (sec. 3.2.1)."""
     features: np.ndarray
@@ -37,7 +38,8 @@ class QualityBatch:
     grasp_distance_px: np.ndarray
     """(N, 2, n) float64, the GRPV of eq. (3.4): {G} x of each line's outermost grasp point."""
     grasp_point_px: np.ndarray
-    """(N, 2, n, 2) float64 image (x, y) of those grasp points (before rounding to a pixel)."""
+    """(N, 2, n, 2) float64 image (x, y) of those grasp points (the float32 points the search read,
+    before rounding to a pixel)."""
     contact: np.ndarray
     """(N, 2, n) bool: the grasp point is a primary or secondary contact (sec. 3.2.1)."""
     normal: np.ndarray
@@ -56,6 +58,8 @@ class QualityBatch:
     """r."""
     finger_width_px: float
     """w."""
+    finger_thickness_px: float = 0.0
+    """t: each finger's thickness along {G} x, swept for the collision indicator."""
 
     @property
     def n_lines(self) -> int:
@@ -66,7 +70,8 @@ class QualityBatch:
 
     @classmethod
     def allocate(
-        cls, poses: np.ndarray, line_offset_px: np.ndarray, open_width_px: float, finger_width_px: float
+        cls, poses: np.ndarray, line_offset_px: np.ndarray, open_width_px: float, finger_width_px: float,
+        finger_thickness_px: float = 0.0,
     ) -> "QualityBatch":
         """A batch for ``poses`` with every entry 'absent' (NaN / False / -1), to be filled in."""
         n_poses, n_lines = len(poses), len(line_offset_px)
@@ -87,4 +92,5 @@ class QualityBatch:
             line_offset_px=line_offset_px,
             open_width_px=open_width_px,
             finger_width_px=finger_width_px,
+            finger_thickness_px=finger_thickness_px,
         )
