@@ -1,12 +1,16 @@
 """Bench of the grasp quality measure (dissertation chapter 3) on ONE CPU core.
 
-    python -m bench.quality
+    python -m bench.quality        (make bench-quality)
 
-Evaluations per second for 10,000 random poses on a 640 x 480 silhouette (r = 120 px, w = 20 px,
-n = 10), batch vs the one-pose-at-a-time reference (run on fewer poses, per evaluation), against
-the dissertation's 2.04 ms per evaluation (490/s; sec. 8.1.2, Python on an i7-8750H) and the goal
-of >= 50,000/s; then the cost over the open width r and the line count n, like Fig. 3.14.
-Poses are drawn inside the object's bounding box, as the dissertation drew its candidates (8.1.1).
+Realistic masks: object silhouettes in an 800 x 1280 image (a spoon, a thin-walled mug seen from
+the top, a box) at the refinement's silhouette scale (0.81 mm per px: r = 105 px for the 2F-85's
+85 mm, w = 27 px, n = 10, the finger's 10 mm = 12.4 px swept). Poses are drawn inside the
+object's bounding box, as the dissertation drew its candidates (8.1.1). Measured:
+- one pose per call (what a caller scoring one grasp pays): goal <= 0.3 ms (issue 13);
+- evaluations/s at a batch of 1,000 (refinement and EVAL call it in such batches): goal >= 50,000/s;
+- evaluations/s at a batch of 10,000 and with every pose scored (no early exit at a collision or miss);
+- the one-pose-at-a-time reference, and the cost over r and n like Fig. 3.14 (on the spoon).
+Anchors: the dissertation's 2.04 ms per evaluation (490/s; sec. 8.1.2, Python on an i7-8750H).
 """
 from __future__ import annotations
 
@@ -25,22 +29,45 @@ from services.refine.quality import evaluate_batch, evaluate_reference  # noqa: 
 
 ANCHOR_MS = 2.04
 GOAL_PER_S = 50_000
-N_POSES = 10_000
-N_REFERENCE = 400
-REPEATS = 5
-R_PX, W_PX, N_LINES = 120, 20, 10
+GOAL_ONE_POSE_US = 300.0
+HEIGHT, WIDTH = 800, 1280
+R_PX, W_PX, N_LINES = 105, 27, 10  # the refinement's scale (SILHOUETTE_PIXEL_M = 0.81 mm)
+BATCH = 1_000
+BIG_BATCH = 10_000
+ONE_POSE_SAMPLES = 200
+N_REFERENCE = 200
+REPEATS = 7
 SWEEP_R_PX = (40, 80, 120, 160, 200)
 SWEEP_N = (1, 5, 10, 20)
-SWEEP_POSES = 5_000
-SWEEP_REFERENCE = (40, 120, 200), (1, 10, 20), 100  # r values, n values, poses
+SWEEP_POSES = 2_000
 
 
-def spoon_silhouette() -> np.ndarray:
-    """A 640 x 480 mask: a long thin handle and an oval head (the object kind of Fig. 3.7)."""
-    mask = np.zeros((480, 640), np.uint8)
-    cv2.line(mask, (150, 380), (430, 170), 1, 16)
-    cv2.ellipse(mask, (470, 140), (55, 35), -37, 0, 360, 1, -1)
+def spoon() -> np.ndarray:
+    """A 180 mm spoon: a 12 mm handle and an oval head, off the image centre."""
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    cv2.line(mask, (520, 470), (680, 350), 1, 15)
+    cv2.ellipse(mask, (720, 320), (50, 32), -37, 0, 360, 1, -1)
     return mask
+
+
+def mug() -> np.ndarray:
+    """A mug from the top, the silhouette for grasping of Fig. 3.5: an 80 mm ring with a 4 px
+    (3 mm) wall, and a handle."""
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    cv2.circle(mask, (700, 420), 48, 1, 4)
+    cv2.ellipse(mask, (760, 420), (26, 18), 0, -90, 90, 1, 5)
+    return mask
+
+
+def box() -> np.ndarray:
+    """A 60 x 90 mm box turned by 25 degrees."""
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    corners = cv2.boxPoints(((600.0, 380.0), (74.0, 111.0), 25.0))
+    cv2.fillPoly(mask, [np.rint(corners).astype(np.int32)], 1)
+    return mask
+
+
+MASKS = {"spoon": spoon, "mug": mug, "box": box}
 
 
 def random_poses(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
@@ -61,60 +88,62 @@ def best_time_s(fn, repeats: int) -> float:
     return best
 
 
+def one_pose_us(mask: np.ndarray, poses: np.ndarray) -> tuple[float, float]:
+    """(median, max) over the poses of the least time of a one-pose call, in microseconds."""
+    times = [best_time_s(lambda p=p: evaluate_batch(mask, p[None], R_PX, W_PX, N_LINES), REPEATS) for p in poses]
+    return float(np.median(times)) * 1e6, float(np.max(times)) * 1e6
+
+
 def main() -> None:
     pinning = one_core()
-    mask = spoon_silhouette()
-    poses = random_poses(mask, N_POSES, seed=0)
+    setting = f"{HEIGHT}x{WIDTH} mask, r={R_PX} w={W_PX} n={N_LINES}"
+    rows, notes = [], []
+    for name, make in MASKS.items():
+        mask = make()
+        poses = random_poses(mask, BIG_BATCH, seed=0)
+        q = evaluate_batch(mask, poses, R_PX, W_PX, N_LINES)
+        mix = dict(collision=float(q.collision.mean()), missing=float(q.missing.mean()),
+                   scored=float((~q.collision & ~q.missing).mean()))
+        scored_poses = poses[~q.collision & ~q.missing]
+        median_us, worst_us = one_pose_us(mask, poses[:ONE_POSE_SAMPLES])
+        scored_us, _ = one_pose_us(mask, scored_poses[: ONE_POSE_SAMPLES // 4])
+        batch_s = best_time_s(lambda: evaluate_batch(mask, poses[:BATCH], R_PX, W_PX, N_LINES), REPEATS)
+        big_s = best_time_s(lambda: evaluate_batch(mask, poses, R_PX, W_PX, N_LINES), 3)
+        pool = random_poses(mask, 10 * BATCH, seed=1)
+        pool_q = evaluate_batch(mask, pool, R_PX, W_PX, N_LINES)
+        all_scored = pool[~pool_q.collision & ~pool_q.missing][:BATCH]
+        scored_s = best_time_s(lambda: evaluate_batch(mask, all_scored, R_PX, W_PX, N_LINES), REPEATS)
+        rows += [
+            row(f"{name}: one pose per call, median ({setting})", median_us, "us",
+                f"goal <= {GOAL_ONE_POSE_US:.0f} us; diss. {ANCHOR_MS * 1000:.0f} us", worst_us=worst_us, **mix),
+            row(f"{name}: one scored pose per call, median", scored_us, "us", f"goal <= {GOAL_ONE_POSE_US:.0f} us"),
+            row(f"{name}: batch of {BATCH}, evaluations/s", BATCH / batch_s, "1/s", f"goal >= {GOAL_PER_S}/s; diss. 490/s"),
+            row(f"{name}: batch of {BATCH}, all scored, evaluations/s", len(all_scored) / scored_s, "1/s",
+                f"goal >= {GOAL_PER_S}/s"),
+            row(f"{name}: batch of {BIG_BATCH}, evaluations/s", BIG_BATCH / big_s, "1/s", "diss. 490/s"),
+        ]
+        notes.append(f"{name}: {mix['collision']:.0%} collide, {mix['missing']:.0%} miss, {mix['scored']:.0%} scored")
 
-    q = evaluate_batch(mask, poses, R_PX, W_PX, N_LINES)
-    batch_s = best_time_s(lambda: evaluate_batch(mask, poses, R_PX, W_PX, N_LINES), REPEATS)
-    reference_s = best_time_s(lambda: evaluate_reference(mask, poses[:N_REFERENCE], R_PX, W_PX, N_LINES), 2)
-    reference = evaluate_reference(mask, poses[:N_REFERENCE], R_PX, W_PX, N_LINES)
-    same = np.allclose(q.score[:N_REFERENCE], reference.score, atol=1e-9)
-    batch_rate, reference_rate = N_POSES / batch_s, N_REFERENCE / reference_s
-    # The worst case: every pose scored (no early exit at a collision or a miss).
-    pool = random_poses(mask, 8 * N_POSES, seed=1)
-    pool_q = evaluate_batch(mask, pool, R_PX, W_PX, N_LINES)
-    scored = pool[~pool_q.collision & ~pool_q.missing][:N_POSES]
-    scored_s = best_time_s(lambda: evaluate_batch(mask, scored, R_PX, W_PX, N_LINES), REPEATS)
-    mix = dict(
-        collision=float(q.collision.mean()),
-        missing=float(q.missing.mean()),
-        scored=float((~q.collision & ~q.missing).mean()),
-    )
-    setting, goal = f"r={R_PX} w={W_PX} n={N_LINES}", f"goal >= {GOAL_PER_S}/s"
-    rows = [
-        row(f"batch evaluations/s ({setting}, {N_POSES} poses)", batch_rate, "1/s", f"{goal}; diss. 490/s", **mix),
-        row("batch time per evaluation", batch_s / N_POSES * 1e6, "us", f"diss. {ANCHOR_MS * 1000:.0f} us"),
-        row(f"batch evaluations/s, all {len(scored)} poses scored", len(scored) / scored_s, "1/s", goal),
-        row(f"reference evaluations/s ({N_REFERENCE} poses)", reference_rate, "1/s", "diss. 490/s"),
-        row("reference time per evaluation", reference_s / N_REFERENCE * 1e6, "us", f"diss. {ANCHOR_MS * 1000:.0f} us"),
-        row("batch speed-up over the dissertation", batch_rate * ANCHOR_MS / 1000, "x", "2.04 ms/eval"),
-        row("batch speed-up over the reference", batch_rate / reference_rate, "x", ""),
-    ]
-
+    mask = spoon()
+    poses = random_poses(mask, N_REFERENCE, seed=2)
+    reference_s = best_time_s(lambda: evaluate_reference(mask, poses, R_PX, W_PX, N_LINES), 2)
+    same = bool(np.allclose(evaluate_batch(mask, poses, R_PX, W_PX, N_LINES).score,
+                            evaluate_reference(mask, poses, R_PX, W_PX, N_LINES).score, atol=1e-9))
+    rows.append(row(f"spoon: reference per evaluation ({N_REFERENCE} poses)", reference_s / N_REFERENCE * 1e6, "us",
+                    f"diss. {ANCHOR_MS * 1000:.0f} us", batch_equals_reference=same))
     for r in SWEEP_R_PX:
         sweep_poses = random_poses(mask, SWEEP_POSES, seed=r)
         for n in SWEEP_N:
             seconds = best_time_s(lambda: evaluate_batch(mask, sweep_poses, r, W_PX, n), 3)
-            us = seconds / SWEEP_POSES * 1e6
-            rows.append(row(f"batch per evaluation r={r} n={n}", us, "us", "Fig. 3.14", r_px=r, n_lines=n))
-    r_values, n_values, count = SWEEP_REFERENCE
-    for r in r_values:
-        sweep_poses = random_poses(mask, count, seed=r)
-        for n in n_values:
-            seconds = best_time_s(lambda: evaluate_reference(mask, sweep_poses, r, W_PX, n), 1)
-            us = seconds / count * 1e6
-            rows.append(row(f"reference per evaluation r={r} n={n}", us, "us", "Fig. 3.14", r_px=r, n_lines=n))
+            rows.append(row(f"spoon: batch per evaluation r={r} n={n}", seconds / SWEEP_POSES * 1e6, "us", "Fig. 3.14",
+                            r_px=r, n_lines=n))
 
-    notes = (
-        f"One core ({pinning}); best of {REPEATS} runs. Poses uniform in the object's bounding box, theta in [0, pi): "
-        f"{mix['collision']:.0%} collide, {mix['missing']:.0%} miss, {mix['scored']:.0%} are scored. "
-        f"Batch equals reference on the first {N_REFERENCE} poses: {same}. "
-        f"Sweep: w = {W_PX} px, {SWEEP_POSES} poses per batch cell."
-    )
-    write_results("quality", rows, notes)
-    print(notes)
+    text = (f"One core ({pinning}); least time of {REPEATS} runs (one-pose rows: the median over {ONE_POSE_SAMPLES} "
+            f"poses of each pose's least time). Poses uniform in the object's bounding box, theta in [0, pi). "
+            + "; ".join(notes) + f". Batch equals reference on {N_REFERENCE} spoon poses: {same}. "
+            f"Sweep: w = {W_PX} px, {SWEEP_POSES} poses per cell.")
+    write_results("quality", rows, text)
+    print(text)
 
 
 if __name__ == "__main__":

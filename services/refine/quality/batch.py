@@ -19,6 +19,7 @@ an elementwise operation over long rows of poses. QualityBatch gets pose-first c
 from __future__ import annotations
 
 import threading
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -47,6 +48,10 @@ CHUNK_POINTS = 150_000
 """Points read per inner step (poses x lines x points on a line): big enough to amortize numpy's
 per-call cost, small enough for the float32 maps to stay in cache; profiled (r = 120, n = 10:
 about 100 poses a step), and bounds the memory whatever r and n are."""
+
+FEATURE_CHUNK_POSES = 4096
+"""Poses whose high-level features are computed together: all of a typical call at once (numpy's
+cost per call, not per element, dominates below a few hundred), bounded memory above."""
 
 MAX_REMAP_ROWS = 32_000
 """cv2.remap refuses maps of 2**15 - 1 rows or more: a chunk holds at most this many lines."""
@@ -83,23 +88,58 @@ def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
     Returns a :class:`QualityBatch`. Raises :class:`QualityInputError` (a ValueError) on bad input.
     """
     inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines, finger_thickness_px)
-    r, w = inputs.open_width_px, inputs.finger_width_px
-    dw = line_offsets_px(w, inputs.n_lines)
+    r, w, n_lines = inputs.open_width_px, inputs.finger_width_px, inputs.n_lines
+    dw = line_offsets_px(w, n_lines)
     out = QualityBatch.allocate(inputs.poses, dw, r, w, inputs.finger_thickness_px)
-    if len(inputs.poses) == 0:
+    n_poses = len(inputs.poses)
+    if n_poses == 0:
         return out
     dr, steps = swept_offsets_px(r, inputs.finger_thickness_px)
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
-    chunk = max(1, min(CHUNK_POINTS // (inputs.n_lines * len(dr)), MAX_REMAP_ROWS // inputs.n_lines))
-    for start in range(0, len(inputs.poses), chunk):
+
+    # The search, chunk by chunk: per line its first and last object point (index into dr, and
+    # the image point read there) and whether it has one; per pose the collision indicator.
+    found = _Found.allocate(n_poses, n_lines)
+    chunk = max(1, min(CHUNK_POINTS // (n_lines * len(dr)), MAX_REMAP_ROWS // n_lines))
+    for start in range(0, n_poses, chunk):
         rows = slice(start, start + chunk)
-        _evaluate_chunk(inputs.image, dr, steps, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows, params)
+        _search(inputs.image, dr, steps, inputs.poses[rows], cos_t[rows], sin_t[rows], dw, found, rows)
+    out.collision[:] = found.collision
+
+    # GRPV (eq. 3.4) and the grasp points of the free poses; the missing indicator I_m.
+    free = np.flatnonzero(~found.collision)
+    has_point = found.has_point[free]  # (F, n): a line with an object point has one on both sides
+    out.grasp_distance_px[free] = np.where(has_point[:, None, :], dr[found.grasp_j[free]], np.nan)
+    out.grasp_point_px[free] = np.where(has_point[:, None, :, None], found.point[free], np.nan)
+    out.missing[free] = ~has_point.any(axis=1)
+
+    # The high-level features of the poses with grasp points, (side, line, pose) per chunk.
+    valid = free[~out.missing[free]]
+    for start in range(0, len(valid), FEATURE_CHUNK_POSES):
+        at = valid[start : start + FEATURE_CHUNK_POSES]
+        point = found.point[at].transpose(3, 1, 2, 0)  # (xy, side, n, V)
+        pixel = np.rint(point[0]).astype(np.intp), np.rint(point[1]).astype(np.intp)
+        _features(inputs.image, out, at, out.grasp_distance_px[at].transpose(1, 2, 0), found.has_point[at].T, pixel,
+                  cos_t[at], sin_t[at], params)
     return out
 
 
-def _evaluate_chunk(image, dr, steps, poses, cos_t, sin_t, out: QualityBatch, rows: slice,
-                    params: QualityParams) -> None:
-    dw = out.line_offset_px
+@dataclass
+class _Found:
+    """What the search found, per pose (N) and line (n)."""
+
+    collision: np.ndarray  # (N,) bool
+    has_point: np.ndarray  # (N, n) bool: the line has an object point between its ends
+    grasp_j: np.ndarray  # (N, 2, n) index into dr of the first (LEFT) and last (RIGHT) such point
+    point: np.ndarray  # (N, 2, n, 2) float32 image (x, y) read there
+
+    @classmethod
+    def allocate(cls, n_poses: int, n_lines: int) -> "_Found":
+        return cls(np.zeros(n_poses, bool), np.zeros((n_poses, n_lines), bool), np.zeros((n_poses, 2, n_lines), np.intp),
+                   np.zeros((n_poses, 2, n_lines, 2), np.float32))
+
+
+def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slice) -> None:
     n_poses, n_lines, n_points = len(poses), len(dw), len(dr)
     ox, oy = line_origins(poses[:, 0, None], poses[:, 1, None], cos_t[:, None], sin_t[:, None], dw)  # (M, n)
 
@@ -119,70 +159,50 @@ def _evaluate_chunk(image, dr, steps, poses, cos_t, sin_t, out: QualityBatch, ro
     # Collision indicator I_c: an object pixel under a finger, at its line end (sec. 3.2.1) or
     # within its thickness (swept: a finger lands on what lies there).
     under_finger = hit & ((first <= steps) | (last >= n_points - 1 - steps))
-    collision = under_finger.reshape(n_poses, n_lines).any(axis=1)
-    out.collision[rows] = collision
-    free = np.flatnonzero(~collision)
-    if free.size == 0:
-        return
-
-    # GRPV (eq. 3.4) and the grasp points, (side, line, pose) for the free poses.
-    pick = (free[:, None] * n_lines + np.arange(n_lines)).ravel()  # their lines, pose-major
-    grasp_j = np.stack([first[pick], last[pick]]).reshape(2, free.size, n_lines).transpose(0, 2, 1)
-    has_point = np.broadcast_to(hit[pick].reshape(free.size, n_lines).T, grasp_j.shape)
-    line_rows = pick.reshape(free.size, n_lines).T  # (n, F)
-    gx, gy = px[line_rows, grasp_j], py[line_rows, grasp_j]  # (2, n, F) float32
-    distance = np.where(has_point, dr[grasp_j], np.nan)
-    at = rows.start + free
-    out.grasp_distance_px[at] = distance.transpose(2, 0, 1)
-    out.grasp_point_px[at] = np.where(has_point[..., None], np.stack([gx, gy], axis=-1), np.nan).transpose(2, 0, 1, 3)
-    valid = has_point[0].any(axis=0)  # a line with an object pixel has one on both sides
-    out.missing[at] = ~valid
-
-    v = np.flatnonzero(valid)
-    if v.size:
-        pixel = np.rint(gx[..., v]).astype(np.intp), np.rint(gy[..., v]).astype(np.intp)
-        _features(image, out, at[v], distance[..., v], has_point[..., v], pixel, cos_t[free[v]], sin_t[free[v]],
-                  params)
+    found.collision[rows] = under_finger.reshape(n_poses, n_lines).any(axis=1)
+    found.has_point[rows] = hit.reshape(n_poses, n_lines)
+    ends = np.stack([first, last])  # (2, M * n)
+    found.grasp_j[rows] = ends.reshape(2, n_poses, n_lines).transpose(1, 0, 2)
+    point = np.stack([px[line_index, ends], py[line_index, ends]], axis=-1)  # (2, M * n, 2)
+    found.point[rows] = point.reshape(2, n_poses, n_lines, 2).transpose(1, 0, 2, 3)
 
 
-def _first_true(mask: np.ndarray, axis: int) -> np.ndarray:
-    """Index of the first True along ``axis`` (its length where there is none)."""
+_SIDE_SIGN = np.array([1.0, -1.0])[:, None, None]
+"""Per side (LEFT, RIGHT): the sign that turns a grasp distance into how far along its closing the
+finger meets that point (the left finger closes towards {G} +x, the right one towards -x)."""
+
+
+def _first_and_last(mask: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the first and last True along ``axis`` (where there is at least one)."""
     size = mask.shape[axis]
-    rank = np.arange(size, 0, -1, dtype=np.int16).reshape((size,) + (1,) * (mask.ndim - axis - 1))
-    return size - (mask * rank).max(axis=axis, initial=0)
-
-
-def _last_true(mask: np.ndarray, axis: int) -> np.ndarray:
-    """Index of the last True along ``axis`` (-1 where there is none)."""
-    size = mask.shape[axis]
-    rank = np.arange(1, size + 1, dtype=np.int16).reshape((size,) + (1,) * (mask.ndim - axis - 1))
-    return (mask * rank).max(axis=axis, initial=0) - 1
+    return mask.argmax(axis=axis), size - 1 - np.flip(mask, axis=axis).argmax(axis=axis)
 
 
 def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
     """High-level features (sec. 3.2.2) and the score (sec. 3.3) of V poses with grasp points on
-    both sides. Per-line arrays are (side, line, V); ``pixel`` is the grasp points' (cols, rows)."""
-    dw = out.line_offset_px[:, None]  # (n, 1)
+    both sides. ``distance`` and ``pixel`` (the grasp points' cols, rows) are (side, line, V);
+    ``has_point`` is (line, V): a line with an object pixel has its grasp point on both sides."""
+    dw = out.line_offset_px
     line = np.arange(len(dw))[:, None]
-    d_l, d_r = distance[LEFT], distance[RIGHT]  # (n, V)
 
-    # Primary contacts: the point each finger meets first; on a flat face several lines tie.
-    d_left = np.where(has_point[LEFT], d_l, np.inf).min(axis=0)
-    d_right = np.where(has_point[RIGHT], d_r, -np.inf).max(axis=0)
-    ties = has_point & (distance == np.stack([d_left, d_right])[:, None, :])
-    tie_lo, tie_hi = _first_true(ties, axis=1), _last_true(ties, axis=1)  # (2, V)
+    # Primary contacts: the point each finger meets first (min GRPV^L, max GRPV^R); on a flat
+    # face several lines tie. ``behind``: how much later a finger meets each grasp point.
+    met = np.where(has_point, _SIDE_SIGN * distance, np.inf)  # (2, n, V)
+    first_met = met.min(axis=1)  # (2, V): d_left and -d_right
+    behind = met - first_met[:, None]
+    tie_lo, tie_hi = _first_and_last(behind == 0, axis=1)  # (2, V)
 
-    # Translation predictor, eq. (3.14).
-    translation_ratio = np.abs((d_left + d_right) / out.open_width_px)
-    out.translation_px[rows] = (d_left + d_right) / 2
+    # Translation predictor, eq. (3.14): d_left + d_right.
+    centre_px = first_met[LEFT] - first_met[RIGHT]
+    translation_ratio = np.abs(centre_px / out.open_width_px)
+    out.translation_px[rows] = centre_px / 2
 
     # Primary and secondary contacts (sec. 3.2.1).
-    near_primary = np.stack([d_l - d_left, d_right - d_r]) <= params.secondary_contact_tol_px
-    contact = has_point & near_primary
+    contact = behind <= params.secondary_contact_tol_px
     out.contact[rows] = contact.transpose(2, 0, 1)
 
     # Contact normals, eq. (3.8), at the contact pixels; a symmetric window faces the finger.
-    facing = np.array([-1.0, 1.0])[:, None, None]  # -F^e in {G} x, per side
+    facing = -_SIDE_SIGN  # -F^e in {G} x
     sum_x, sum_y = np.zeros(contact.shape), np.zeros(contact.shape)
     sum_x[contact], sum_y[contact] = normals.window_sums_at(image, pixel[0][contact], pixel[1][contact])
     nx, ny = normals.unit_normals(sum_x, sum_y, facing * cos_t, facing * sin_t)
@@ -194,35 +214,31 @@ def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params
     beta = np.where(contact, np.where(n_gy >= 0, angle, -angle), 0.0)
     out.contact_angle_deg[rows] = np.where(contact, beta, np.nan).transpose(2, 0, 1)
 
-    # Type-I slippage, eqs. (3.17)-(3.18).
-    # Summed line by line (cumsum is sequential whatever the layout, as the reference's sum; a
-    # plain sum may pair terms differently for one pose than for many, changing the last bit).
-    beta_sum = np.cumsum(beta, axis=1)[:, -1]  # (2, V)
-    slippage_indicator = np.cumsum(np.abs(beta), axis=1)[:, -1] - np.abs(beta_sum)
+    # Type-I slippage, eqs. (3.17)-(3.18). Summed line by line: cumsum is sequential whatever the
+    # layout, as the reference's sum (a plain sum may pair terms differently for one pose than
+    # for many, changing the last bit).
+    beta_sum, abs_sum = np.cumsum(np.stack([beta, np.abs(beta)]), axis=2)[:, :, -1]  # (2, V) each
+    slippage_indicator = abs_sum - np.abs(beta_sum)
     mean_abs = np.abs(beta_sum / contact.sum(axis=1))
     slip_angle = np.where(slippage_indicator <= SLIPPAGE_INDICATOR_ZERO_TOL_DEG, mean_abs, 0.0).sum(axis=0) / 2
 
-    # Type-II slippage, eqs. (3.19)-(3.20).
-    def extent(mask):
-        return np.where(mask, dw, np.inf).min(axis=1), np.where(mask, dw, -np.inf).max(axis=1)
-
-    cpd_min, cpd_max = extent(contact)
-    region_min, region_max = extent(has_point)
-    offsets = np.abs((cpd_min + cpd_max) / 4 + (region_min + region_max) / 2 / 2)
+    # Type-II slippage, eqs. (3.19)-(3.20); dw increases with the line index, so a set of lines
+    # spans dw[first] .. dw[last].
+    cpd_lo, cpd_hi = _first_and_last(contact, axis=1)  # (2, V)
+    region_lo, region_hi = _first_and_last(has_point, axis=0)  # (V,)
+    offsets = np.abs((dw[cpd_lo] + dw[cpd_hi]) / 4 + (dw[region_lo] + dw[region_hi]) / 2 / 2)
     force_offset = (offsets[LEFT] + offsets[RIGHT]) / 2
 
     # Rotation predictor, eq. (3.15): no couple where the tied primaries of the two sides overlap;
     # else pivots nearest the other side, and the potential after-rotation contact regions past
     # the rotation centre's line (see reference.py).
     sense = np.where(tie_hi[LEFT] < tie_lo[RIGHT], 1, np.where(tie_hi[RIGHT] < tie_lo[LEFT], -1, 0))
-    pivot_l = np.where(sense > 0, tie_hi[LEFT], tie_lo[LEFT])
-    pivot_r = np.where(sense > 0, tie_lo[RIGHT], tie_hi[RIGHT])
-    past_centre = sense * (2 * line - (pivot_l + pivot_r))  # (n, V); > 0: towards the right pivot
-    parcr_l = has_point[LEFT] & (past_centre >= 0)
-    parcr_r = has_point[RIGHT] & (past_centre <= 0)
-    a_l = np.degrees(np.arctan2(d_l - d_left, np.abs(dw - dw[pivot_l, 0])))
-    a_r = np.degrees(np.arctan2(d_right - d_r, np.abs(dw - dw[pivot_r, 0])))
-    smallest = np.minimum(np.where(parcr_l, a_l, np.inf).min(axis=0), np.where(parcr_r, a_r, np.inf).min(axis=0))
+    side_sense = _SIDE_SIGN[:, :, 0] * sense  # (2, V): > 0 where the side's pivot is its last tie
+    pivot = np.where(side_sense > 0, tie_hi, tie_lo)
+    past_centre = sense * (2 * line - pivot.sum(axis=0))  # (n, V); > 0: towards the right pivot
+    parcr = has_point & (_SIDE_SIGN * past_centre >= 0)  # left: past_centre >= 0, right: <= 0
+    a = np.degrees(np.arctan2(behind, np.abs(dw[:, None] - dw[pivot][:, None, :])))
+    smallest = np.where(parcr, a, np.inf).min(axis=(0, 1))
     rotation = np.where(sense == 0, 0.0, np.where(np.isinf(smallest), NO_AFTER_ROTATION_CONTACT_DEG, smallest))
     out.rotation_direction[rows] = sense
 

@@ -78,8 +78,7 @@ def validate_inputs(
     pixels in [0, MAX_WIDTH_PX] (None: the gripper's, at the scale of r). ``field`` is the
     argument's name, or for one pose entry ``poses[k, column]``.
 
-    Cheap on big images: a few whole-image passes in C (max, and for a 0/255 mask one range test),
-    no conversion or copy of the mask.
+    Cheap on big images: one whole-image pass in C, no conversion or copy of the mask.
     """
     if not isinstance(silhouette, np.ndarray):
         raise QualityInputError("silhouette", type(silhouette).__name__, "must be a numpy array")
@@ -91,18 +90,18 @@ def validate_inputs(
         raise QualityInputError("silhouette", _describe(silhouette), f"must be at most {MAX_IMAGE_SIDE_PX} px a side")
     image = np.ascontiguousarray(silhouette).view(np.uint8)
     if silhouette.dtype == np.uint8:
-        on_value = int(image.max())
+        # One pass: the least and the largest value among the nonzero pixels (the mask itself
+        # selects them); a binary mask has one such value.
+        least, on_value = (int(v) for v in cv2.minMaxLoc(image, image)[:2])
         if on_value == 0:
             raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
-        if on_value > 1:  # a 0/1 mask is binary by its maximum alone
-            stray = cv2.inRange(image, 1, on_value - 1)
-            if cv2.hasNonZero(stray):
-                row, col = divmod(int(np.flatnonzero(stray)[0]), image.shape[1])
-                raise QualityInputError(
-                    "silhouette",
-                    f"value {int(image[row, col])} at row {row}, col {col} beside 0 and {on_value}",
-                    "must be binary (0 and one object value)",
-                )
+        if least != on_value:
+            row, col = divmod(int(np.flatnonzero((image != 0) & (image != on_value))[0]), image.shape[1])
+            raise QualityInputError(
+                "silhouette",
+                f"value {int(image[row, col])} at row {row}, col {col} beside 0 and {on_value}",
+                "must be binary (0 and one object value)",
+            )
     elif not cv2.hasNonZero(image):
         raise QualityInputError("silhouette", "no True pixel", "is empty: it has no object pixel")
     height, width = image.shape
