@@ -159,12 +159,13 @@ def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slic
     # Collision indicator I_c: an object pixel under a finger, at its line end (sec. 3.2.1) or
     # within its thickness (swept: a finger lands on what lies there).
     under_finger = hit & ((first <= steps) | (last >= n_points - 1 - steps))
-    found.collision[rows] = under_finger.reshape(n_poses, n_lines).any(axis=1)
-    found.has_point[rows] = hit.reshape(n_poses, n_lines)
-    ends = np.stack([first, last])  # (2, M * n)
-    found.grasp_j[rows] = ends.reshape(2, n_poses, n_lines).transpose(1, 0, 2)
-    point = np.stack([px[line_index, ends], py[line_index, ends]], axis=-1)  # (2, M * n, 2)
-    found.point[rows] = point.reshape(2, n_poses, n_lines, 2).transpose(1, 0, 2, 3)
+    per_line = (n_poses, n_lines)
+    found.collision[rows] = under_finger.reshape(per_line).any(axis=1)
+    found.has_point[rows] = hit.reshape(per_line)
+    for side, j in ((LEFT, first), (RIGHT, last)):
+        found.grasp_j[rows, side] = j.reshape(per_line)
+        found.point[rows, side, :, 0] = px[line_index, j].reshape(per_line)
+        found.point[rows, side, :, 1] = py[line_index, j].reshape(per_line)
 
 
 _SIDE_SIGN = np.array([1.0, -1.0])[:, None, None]
@@ -172,10 +173,6 @@ _SIDE_SIGN = np.array([1.0, -1.0])[:, None, None]
 finger meets that point (the left finger closes towards {G} +x, the right one towards -x)."""
 
 
-def _first_and_last(mask: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the first and last True along ``axis`` (where there is at least one)."""
-    size = mask.shape[axis]
-    return mask.argmax(axis=axis), size - 1 - np.flip(mask, axis=axis).argmax(axis=axis)
 
 
 def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
@@ -190,7 +187,6 @@ def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params
     met = np.where(has_point, _SIDE_SIGN * distance, np.inf)  # (2, n, V)
     first_met = met.min(axis=1)  # (2, V): d_left and -d_right
     behind = met - first_met[:, None]
-    tie_lo, tie_hi = _first_and_last(behind == 0, axis=1)  # (2, V)
 
     # Translation predictor, eq. (3.14): d_left + d_right.
     centre_px = first_met[LEFT] - first_met[RIGHT]
@@ -201,12 +197,24 @@ def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params
     contact = behind <= params.secondary_contact_tol_px
     out.contact[rows] = contact.transpose(2, 0, 1)
 
+    # The first and last line of: the tied primaries, the contacts, the grasp region (each side);
+    # dw increases with the line index, so a set of lines spans dw[first] .. dw[last].
+    sets = np.empty((3,) + contact.shape, bool)
+    np.equal(behind, 0, out=sets[0])
+    sets[1] = contact
+    sets[2] = has_point
+    tie_lo, cpd_lo, region_lo = sets.argmax(axis=2)  # (2, V) each
+    tie_hi, cpd_hi, region_hi = len(dw) - 1 - sets[:, :, ::-1].argmax(axis=2)
+
     # Contact normals, eq. (3.8), at the contact pixels; a symmetric window faces the finger.
     facing = -_SIDE_SIGN  # -F^e in {G} x
     sum_x, sum_y = np.zeros(contact.shape), np.zeros(contact.shape)
     sum_x[contact], sum_y[contact] = normals.window_sums_at(image, pixel[0][contact], pixel[1][contact])
     nx, ny = normals.unit_normals(sum_x, sum_y, facing * cos_t, facing * sin_t)
-    out.normal[rows] = np.where(contact[..., None], np.stack([nx, ny], axis=-1), np.nan).transpose(2, 0, 1, 3)
+    normal = np.empty(contact.shape + (2,))
+    normal[..., 0], normal[..., 1] = nx, ny
+    normal[~contact] = np.nan
+    out.normal[rows] = normal.transpose(2, 0, 1, 3)
 
     # Contact angles, eq. (3.16): angle between F^e and -N, signed by N_y in {G}.
     n_gx, n_gy = to_gripper_frame(nx, ny, cos_t, sin_t)
@@ -217,15 +225,15 @@ def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params
     # Type-I slippage, eqs. (3.17)-(3.18). Summed line by line: cumsum is sequential whatever the
     # layout, as the reference's sum (a plain sum may pair terms differently for one pose than
     # for many, changing the last bit).
-    beta_sum, abs_sum = np.cumsum(np.stack([beta, np.abs(beta)]), axis=2)[:, :, -1]  # (2, V) each
+    terms = np.empty((2,) + beta.shape)
+    terms[0] = beta
+    np.abs(beta, out=terms[1])
+    beta_sum, abs_sum = np.cumsum(terms, axis=2)[:, :, -1]  # (2, V) each
     slippage_indicator = abs_sum - np.abs(beta_sum)
     mean_abs = np.abs(beta_sum / contact.sum(axis=1))
     slip_angle = np.where(slippage_indicator <= SLIPPAGE_INDICATOR_ZERO_TOL_DEG, mean_abs, 0.0).sum(axis=0) / 2
 
-    # Type-II slippage, eqs. (3.19)-(3.20); dw increases with the line index, so a set of lines
-    # spans dw[first] .. dw[last].
-    cpd_lo, cpd_hi = _first_and_last(contact, axis=1)  # (2, V)
-    region_lo, region_hi = _first_and_last(has_point, axis=0)  # (V,)
+    # Type-II slippage, eqs. (3.19)-(3.20).
     offsets = np.abs((dw[cpd_lo] + dw[cpd_hi]) / 4 + (dw[region_lo] + dw[region_hi]) / 2 / 2)
     force_offset = (offsets[LEFT] + offsets[RIGHT]) / 2
 
@@ -243,7 +251,8 @@ def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params
     out.rotation_direction[rows] = sense
 
     # Scoring, sec. 3.3 and eq. (3.21).
-    features = np.stack([translation_ratio, rotation, slip_angle, force_offset], axis=1)
+    features = np.empty((len(rows), 4))
+    features[:, 0], features[:, 1], features[:, 2], features[:, 3] = translation_ratio, rotation, slip_angle, force_offset
     scores = feature_scores(features, out.finger_width_px, params)
     out.features[rows] = features
     out.feature_scores[rows] = scores

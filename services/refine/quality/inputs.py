@@ -10,7 +10,8 @@ import cv2
 import numpy as np
 
 from .params import MAX_IMAGE_SIDE_PX, MAX_WIDTH_PX
-from .projection import default_finger_thickness_px
+from .normals import WINDOW_RADIUS
+from .projection import default_finger_thickness_px, reach_px
 
 
 class QualityInputError(ValueError):
@@ -70,15 +71,16 @@ def validate_inputs(
     """Check every input of :func:`evaluate_batch` and return them normalized.
 
     Raises :class:`QualityInputError` naming the first bad field: a silhouette that is not a 2-D
-    bool or uint8 array, is empty or has no object pixel, or is not binary (uint8 must hold only
-    0 and one other value: 0/1 or 0/255 masks); poses that are not an (N, 3) real array, hold a
+    bool or uint8 array, is empty or has no object pixel, or is not binary where the poses read
+    it (uint8 must hold only 0 and one other value there: 0/1 or 0/255 masks); poses that are not an (N, 3) real array, hold a
     non-finite value or put a centre outside the image (x in [0, W - 1], y in [0, H - 1]); widths
     that are not finite numbers > 0 (the open width > 1 px) or exceed MAX_WIDTH_PX; n_lines that
     is not an integer in [1, finger_width_px]; a finger thickness that is not a finite number of
     pixels in [0, MAX_WIDTH_PX] (None: the gripper's, at the scale of r). ``field`` is the
     argument's name, or for one pose entry ``poses[k, column]``.
 
-    Cheap on big images: one whole-image pass in C, no conversion or copy of the mask.
+    Cheap on big images: no conversion or copy of the mask, no whole-image pass (the search for an
+    object pixel stops at the first; the binary check covers the box the poses read).
     """
     if not isinstance(silhouette, np.ndarray):
         raise QualityInputError("silhouette", type(silhouette).__name__, "must be a numpy array")
@@ -89,44 +91,32 @@ def validate_inputs(
     if max(silhouette.shape) > MAX_IMAGE_SIDE_PX:
         raise QualityInputError("silhouette", _describe(silhouette), f"must be at most {MAX_IMAGE_SIDE_PX} px a side")
     image = np.ascontiguousarray(silhouette).view(np.uint8)
-    if silhouette.dtype == np.uint8:
-        # One pass: the least and the largest value among the nonzero pixels (the mask itself
-        # selects them); a binary mask has one such value.
-        least, on_value = (int(v) for v in cv2.minMaxLoc(image, image)[:2])
-        if on_value == 0:
-            raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
-        if least != on_value:
-            row, col = divmod(int(np.flatnonzero((image != 0) & (image != on_value))[0]), image.shape[1])
-            raise QualityInputError(
-                "silhouette",
-                f"value {int(image[row, col])} at row {row}, col {col} beside 0 and {on_value}",
-                "must be binary (0 and one object value)",
-            )
-    elif not cv2.hasNonZero(image):
-        raise QualityInputError("silhouette", "no True pixel", "is empty: it has no object pixel")
+    if not cv2.hasNonZero(image):  # stops at the first object pixel
+        raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
     height, width = image.shape
 
     try:
         given = np.asarray(poses)
     except (TypeError, ValueError) as exc:  # ragged nested lists
         raise QualityInputError("poses", type(poses).__name__, "must be an (N, 3) array") from exc
-    real = np.issubdtype(given.dtype, np.integer) or np.issubdtype(given.dtype, np.floating)
+    real = given.dtype.kind in "iuf"  # integer or floating (not bool, complex, str or object)
     if given.ndim != 2 or given.shape[1] != 3 or not real:
         raise QualityInputError("poses", _describe(given), "must be an (N, 3) real array of (x_px, y_px, theta_rad)")
     poses = given.astype(np.float64)
-    bad = ~np.isfinite(poses)
-    if bad.any():
-        k, col = np.argwhere(bad)[0]
-        raise QualityInputError(f"poses[{k}, {col}]", repr(float(poses[k, col])), "must be finite")
-    for col, name, size in ((0, "x_px", width), (1, "y_px", height)):
-        outside = (poses[:, col] < 0) | (poses[:, col] > size - 1)
-        if outside.any():
-            k = int(np.flatnonzero(outside)[0])
-            raise QualityInputError(
-                f"poses[{k}, {col}]",
-                repr(float(poses[k, col])),
-                f"{name} must lie in [0, {size - 1}] (inside the image)",
-            )
+    if len(poses):
+        # Cheap in the common case (all good): two reductions, the search for the culprit after.
+        low, high = poses.min(axis=0), poses.max(axis=0)
+        if not np.isfinite(low + high).all():
+            k, col = np.argwhere(~np.isfinite(poses))[0]
+            raise QualityInputError(f"poses[{k}, {col}]", repr(float(poses[k, col])), "must be finite")
+        for col, name, size in ((0, "x_px", width), (1, "y_px", height)):
+            if low[col] < 0 or high[col] > size - 1:
+                k = int(np.flatnonzero((poses[:, col] < 0) | (poses[:, col] > size - 1))[0])
+                raise QualityInputError(
+                    f"poses[{k}, {col}]",
+                    repr(float(poses[k, col])),
+                    f"{name} must lie in [0, {size - 1}] (inside the image)",
+                )
 
     r = _width("open_width_px", open_width_px, 1.0, " (a grasp line needs a point between the fingers)")
     w = _width("finger_width_px", finger_width_px, 0.0, "")
@@ -144,5 +134,26 @@ def validate_inputs(
         if not (math.isfinite(t) and 0.0 <= t <= MAX_WIDTH_PX):
             raise QualityInputError("finger_thickness_px", repr(finger_thickness_px),
                                     f"must be a finite number of pixels in [0, {MAX_WIDTH_PX:g}]")
+    if silhouette.dtype == np.uint8 and len(poses):
+        _check_binary(image, poses, reach_px(r, w, t) + WINDOW_RADIUS)
     return QualityInputs(image=image, poses=poses, open_width_px=r, finger_width_px=w, n_lines=n,
                          finger_thickness_px=t)
+
+
+def _check_binary(image: np.ndarray, poses: np.ndarray, reach: int) -> None:
+    """A uint8 mask must hold 0 and one object value where the poses read it: within ``reach`` of
+    their centres (what lies beyond is never read, and checking it would make every call cost a
+    pass over the whole image). One pass over that box: the least and the largest value among its
+    nonzero pixels (the box itself is the mask that selects them)."""
+    height, width = image.shape
+    (x0, y0), (x1, y1) = poses[:, :2].min(axis=0).astype(int) - reach, poses[:, :2].max(axis=0).astype(int) + reach + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
+    box = image[y0 : y1 + 1, x0 : x1 + 1]
+    least, on_value = (int(v) for v in cv2.minMaxLoc(box, box)[:2])
+    if least != on_value:
+        row, col = divmod(int(np.flatnonzero((box != 0) & (box != on_value))[0]), box.shape[1])
+        raise QualityInputError(
+            "silhouette",
+            f"value {int(box[row, col])} at row {y0 + row}, col {x0 + col} beside 0 and {on_value}",
+            "must be binary (0 and one object value)",
+        )

@@ -58,21 +58,28 @@ def window_box(cols: np.ndarray, rows: np.ndarray) -> tuple[int, int, int, int]:
 
 def window_sums_at(image: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(sum M_x, sum M_y) of eqs. (3.9)-(3.10) at the pixels (cols, rows) of a 0/nonzero image,
-    as float64 (exact integers, equal to window_sum's). Reads only window_box(cols, rows): the
-    windows are taken from a zero-padded crop, never from maps over the whole image."""
+    as float64 (exact integers, equal to window_sum's). Reads only window_box(cols, rows), never
+    a whole-image map: each window by itself, or maps over that box where they crowd it."""
     if cols.size == 0:
         return np.zeros(0), np.zeros(0)
     height, width = image.shape
     x0, y0, x1, y1 = window_box(cols, rows)
-    crop = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
-    cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
-    np.not_equal(image[cy0 : cy1 + 1, cx0 : cx1 + 1], 0, out=crop[cy0 - y0 : cy1 - y0 + 1, cx0 - x0 : cx1 - x0 + 1].view(bool))
-    if crop.size <= MAP_AREA_PER_PIXEL * cols.size:
-        sum_x, sum_y = window_sum_maps(crop)
+    inside = x0 >= 0 and y0 >= 0 and x1 < width and y1 < height
+    if inside:
+        box = image[y0 : y1 + 1, x0 : x1 + 1]
+    else:  # a window crosses the image border: beyond it is background
+        box = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
+        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
+        box[cy0 - y0 : cy1 - y0 + 1, cx0 - x0 : cx1 - x0 + 1] = image[cy0 : cy1 + 1, cx0 : cx1 + 1]
+    if box.size <= MAP_AREA_PER_PIXEL * cols.size:
+        sum_x, sum_y = window_sum_maps(box != 0)
         return sum_x[rows - y0, cols - x0].astype(np.float64), sum_y[rows - y0, cols - x0].astype(np.float64)
-    stride = crop.shape[1]
+    source = np.ascontiguousarray(image) if inside else box  # read in place: no copy of the box
+    if inside:
+        x0 = y0 = 0
+    stride = source.shape[1]
     centre = (rows - y0) * stride + (cols - x0)
-    windows = crop.ravel()[centre.ravel()[:, None] + (WINDOW_Y0 * stride + WINDOW_X0).ravel()]  # (P, m*m)
+    windows = source.ravel()[centre.ravel()[:, None] + (WINDOW_Y0 * stride + WINDOW_X0).ravel()] != 0  # (P, m*m)
     sums = windows @ _WEIGHTED_OFFSETS
     return sums[:, 0].reshape(cols.shape), sums[:, 1].reshape(cols.shape)
 

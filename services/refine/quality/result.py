@@ -75,19 +75,25 @@ class QualityBatch:
     ) -> "QualityBatch":
         """A batch for ``poses`` with every entry 'absent' (NaN / False / -1), to be filled in."""
         n_poses, n_lines = len(poses), len(line_offset_px)
+
+        def nans(*shape):  # np.empty + fill: np.full's Python layer costs more than the fill here
+            a = np.empty(shape)
+            a.fill(np.nan)
+            return a
+
         return cls(
             poses=poses,
             score=np.zeros(n_poses),
             collision=np.zeros(n_poses, bool),
             missing=np.zeros(n_poses, bool),
-            features=np.full((n_poses, 4), np.nan),
-            feature_scores=np.full((n_poses, 4), np.nan),
-            grasp_distance_px=np.full((n_poses, 2, n_lines), np.nan),
-            grasp_point_px=np.full((n_poses, 2, n_lines, 2), np.nan),
+            features=nans(n_poses, 4),
+            feature_scores=nans(n_poses, 4),
+            grasp_distance_px=nans(n_poses, 2, n_lines),
+            grasp_point_px=nans(n_poses, 2, n_lines, 2),
             contact=np.zeros((n_poses, 2, n_lines), bool),
-            normal=np.full((n_poses, 2, n_lines, 2), np.nan),
-            contact_angle_deg=np.full((n_poses, 2, n_lines), np.nan),
-            translation_px=np.full(n_poses, np.nan),
+            normal=nans(n_poses, 2, n_lines, 2),
+            contact_angle_deg=nans(n_poses, 2, n_lines),
+            translation_px=nans(n_poses),
             rotation_direction=np.zeros(n_poses, np.int8),
             line_offset_px=line_offset_px,
             open_width_px=open_width_px,
