@@ -18,7 +18,7 @@ def bad(**change):
 
 
 with_255 = SIL * 255
-with_255[100, 150] = 1  # a stray value on the object, where the pose at (160, 120) reads
+with_255[0, 0] = 1
 CASES = [
     # silhouette
     (bad(silhouette=SIL.tolist()), "silhouette", "numpy array"),
@@ -74,18 +74,8 @@ def test_bad_input_names_the_field(kwargs, field, words, evaluate):
 def test_error_shows_the_bad_value():
     with pytest.raises(QualityInputError, match=r"got -3\.5"):
         validate_inputs(**bad(open_width_px=-3.5))
-    with pytest.raises(QualityInputError, match=r"value 1 at row 100, col 150 beside 0 and 255"):
+    with pytest.raises(QualityInputError, match=r"value 1 at row 0, col 0 beside 0 and 255"):
         validate_inputs(**bad(silhouette=with_255))
-
-
-def test_stray_values_where_no_pose_reads_are_not_looked_for():
-    # The binary check covers the box the poses read (checking the whole image would make every
-    # call cost a pass over it); what lies beyond never changes a result.
-    far = SIL * 255
-    far[0, 0] = 1  # 160 px from the pose: beyond r/2 + finger thickness + the normal window
-    np.testing.assert_array_equal(evaluate_batch(**bad(silhouette=far)).score, evaluate_batch(**GOOD).score)
-    with pytest.raises(QualityInputError, match=r"value 1 at row 0, col 0"):
-        validate_inputs(**bad(silhouette=far, poses=np.array([[160.0, 120.0, 0.0], [20.0, 20.0, 0.0]])))
     with pytest.raises(QualityInputError, match=r"got 400\.0"):
         validate_inputs(**bad(poses=np.array([[1, 1, 0], [400.0, 1, 0]])))
 

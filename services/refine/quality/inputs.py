@@ -10,8 +10,7 @@ import cv2
 import numpy as np
 
 from .params import MAX_IMAGE_SIDE_PX, MAX_WIDTH_PX
-from .normals import WINDOW_RADIUS
-from .projection import default_finger_thickness_px, reach_px
+from .projection import default_finger_thickness_px
 
 
 class QualityInputError(ValueError):
@@ -71,16 +70,17 @@ def validate_inputs(
     """Check every input of :func:`evaluate_batch` and return them normalized.
 
     Raises :class:`QualityInputError` naming the first bad field: a silhouette that is not a 2-D
-    bool or uint8 array, is empty or has no object pixel, or is not binary where the poses read
-    it (uint8 must hold only 0 and one other value there: 0/1 or 0/255 masks); poses that are not an (N, 3) real array, hold a
+    bool or uint8 array, is empty or has no object pixel, or is not binary (uint8 must hold only
+    0 and one other value: 0/1 or 0/255 masks); poses that are not an (N, 3) real array, hold a
     non-finite value or put a centre outside the image (x in [0, W - 1], y in [0, H - 1]); widths
     that are not finite numbers > 0 (the open width > 1 px) or exceed MAX_WIDTH_PX; n_lines that
     is not an integer in [1, finger_width_px]; a finger thickness that is not a finite number of
     pixels in [0, MAX_WIDTH_PX] (None: the gripper's, at the scale of r). ``field`` is the
     argument's name, or for one pose entry ``poses[k, column]``.
 
-    Cheap on big images: no conversion or copy of the mask, no whole-image pass (the search for an
-    object pixel stops at the first; the binary check covers the box the poses read).
+    Cheap on big images: no conversion or copy of the mask; one pass over it in C (a uint8 mask's
+    binary check, about 25 us at 800 x 1280 here; a bool mask's search for an object pixel stops
+    at the first).
     """
     if not isinstance(silhouette, np.ndarray):
         raise QualityInputError("silhouette", type(silhouette).__name__, "must be a numpy array")
@@ -91,8 +91,21 @@ def validate_inputs(
     if max(silhouette.shape) > MAX_IMAGE_SIDE_PX:
         raise QualityInputError("silhouette", _describe(silhouette), f"must be at most {MAX_IMAGE_SIDE_PX} px a side")
     image = np.ascontiguousarray(silhouette).view(np.uint8)
-    if not cv2.hasNonZero(image):  # stops at the first object pixel
-        raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
+    if silhouette.dtype == np.uint8:
+        # One pass in C: the least and the largest value among the nonzero pixels (the mask itself
+        # selects them); a binary mask has one such value.
+        least, on_value = (int(v) for v in cv2.minMaxLoc(image, image)[:2])
+        if on_value == 0:
+            raise QualityInputError("silhouette", "no nonzero pixel", "is empty: it has no object pixel")
+        if least != on_value:
+            row, col = divmod(int(np.flatnonzero((image != 0) & (image != on_value))[0]), image.shape[1])
+            raise QualityInputError(
+                "silhouette",
+                f"value {int(image[row, col])} at row {row}, col {col} beside 0 and {on_value}",
+                "must be binary (0 and one object value)",
+            )
+    elif not cv2.hasNonZero(image):  # stops at the first object pixel
+        raise QualityInputError("silhouette", "no True pixel", "is empty: it has no object pixel")
     height, width = image.shape
 
     try:
@@ -134,26 +147,6 @@ def validate_inputs(
         if not (math.isfinite(t) and 0.0 <= t <= MAX_WIDTH_PX):
             raise QualityInputError("finger_thickness_px", repr(finger_thickness_px),
                                     f"must be a finite number of pixels in [0, {MAX_WIDTH_PX:g}]")
-    if silhouette.dtype == np.uint8 and len(poses):
-        _check_binary(image, poses, reach_px(r, w, t) + WINDOW_RADIUS)
     return QualityInputs(image=image, poses=poses, open_width_px=r, finger_width_px=w, n_lines=n,
                          finger_thickness_px=t)
 
-
-def _check_binary(image: np.ndarray, poses: np.ndarray, reach: int) -> None:
-    """A uint8 mask must hold 0 and one object value where the poses read it: within ``reach`` of
-    their centres (what lies beyond is never read, and checking it would make every call cost a
-    pass over the whole image). One pass over that box: the least and the largest value among its
-    nonzero pixels (the box itself is the mask that selects them)."""
-    height, width = image.shape
-    (x0, y0), (x1, y1) = poses[:, :2].min(axis=0).astype(int) - reach, poses[:, :2].max(axis=0).astype(int) + reach + 1
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
-    box = image[y0 : y1 + 1, x0 : x1 + 1]
-    least, on_value = (int(v) for v in cv2.minMaxLoc(box, box)[:2])
-    if least != on_value:
-        row, col = divmod(int(np.flatnonzero((box != 0) & (box != on_value))[0]), box.shape[1])
-        raise QualityInputError(
-            "silhouette",
-            f"value {int(box[row, col])} at row {y0 + row}, col {x0 + col} beside 0 and {on_value}",
-            "must be binary (0 and one object value)",
-        )
