@@ -2,15 +2,16 @@
 
 Same algorithm and results as reference.py. Every grasp line is read at every point, 1 px apart
 (sec. 3.2.1's points; its coarse d_step search is not used: see reference.py), from the left
-finger's outer face to the right one's, in one cv2.remap per chunk of poses; the outermost grasp
-points are then the first and last object pixel of each line, the collision indicator an object
-pixel under a finger (its end point or its swept thickness). The high-level features are
-reductions over the n lines.
+finger's outer face to the right one's, by cv2.remap (nearest pixel, outside the image = 0):
+first the points under the fingers (the collision indicator: an object pixel at a line's end or
+within the finger's thickness), then, for the poses that do not collide, the points between the
+fingers, whose first and last object pixel on each line are the outermost grasp points. The
+high-level features are reductions over the n lines, computed once for all scored poses.
 
 Cost follows the poses, not the image: the mask is read only at the points the poses' lines
 cover (remap reads the caller's array in place: no crop, conversion or whole-image map), and the
 contact normals' windows only around the contact pixels (normals.window_sums_at). Validation
-costs a few whole-image passes in C (inputs.py).
+makes one pass over the mask in C (inputs.py).
 
 Layout: the search's arrays are (pose, line, point), what remap fills; the features' per-line
 arrays are (side, line, pose), the pose axis last, so that every reduction over lines or sides is
@@ -53,6 +54,11 @@ FEATURE_CHUNK_POSES = 4096
 """Poses whose high-level features are computed together: all of a typical call at once (numpy's
 cost per call, not per element, dominates below a few hundred), bounded memory above."""
 
+ONE_READ_LINES = 40
+"""[choice] Up to this many lines in a chunk (4 poses at n = 10) the search reads every point of
+them in one pass instead of the fingers first (profiled: below it a second pass costs more than
+the points it saves; both give the same result)."""
+
 MAX_REMAP_ROWS = 32_000
 """cv2.remap refuses maps of 2**15 - 1 rows or more: a chunk holds at most this many lines."""
 
@@ -60,14 +66,14 @@ MAX_REMAP_ROWS = 32_000
 _WORKSPACE = threading.local()
 
 
-def _buffers(n_rows: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(x, y, values, flipped) work arrays of (n_rows, n_points), kept per thread and reused: fresh
+def _buffers(n_rows: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, values) work arrays of (n_rows, n_points), kept per thread and reused: fresh
     big arrays cost page faults on every chunk (measured here: 1.2 ms instead of 0.15 ms for the
     points of 100 poses), and the maps are the largest arrays of a call."""
     size = n_rows * n_points
     held = getattr(_WORKSPACE, "arrays", None)
     if held is None or held[0].size < size:
-        held = (np.empty(size, np.float32), np.empty(size, np.float32), np.empty(size, np.uint8), np.empty(size, np.uint8))
+        held = (np.empty(size, np.float32), np.empty(size, np.float32), np.empty(size, np.uint8))
         _WORKSPACE.arrays = held
     return tuple(a[:size].reshape(n_rows, n_points) for a in held)
 
@@ -139,33 +145,59 @@ class _Found:
                    np.zeros((n_poses, 2, n_lines, 2), np.float32))
 
 
-def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slice) -> None:
-    n_poses, n_lines, n_points = len(poses), len(dw), len(dr)
-    ox, oy = line_origins(poses[:, 0, None], poses[:, 1, None], cos_t[:, None], sin_t[:, None], dw)  # (M, n)
-
-    # Every point of every line, left finger's outer face to the right one's: (M * n, points).
-    px, py, values, flipped = _buffers(n_poses * n_lines, n_points)
-    shape = (n_poses, n_lines, n_points)
+def _read(image, ox, oy, cos_t, sin_t, dr) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, value) at the points dr of every line (origins (M, n)): (M * n, len(dr)) arrays, in
+    this thread's reused buffers (valid until the next read)."""
+    n_poses, n_lines = ox.shape
+    px, py, values = _buffers(n_poses * n_lines, len(dr))
+    shape = (n_poses, n_lines, len(dr))
     sample_points(ox[:, :, None], oy[:, :, None], cos_t[:, None, None], sin_t[:, None, None], dr,
                   out=(px.reshape(shape), py.reshape(shape)))
     cv2.remap(image, px, py, cv2.INTER_NEAREST, dst=values, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return px, py, values
 
-    # The first and last object pixel of each line: the outermost grasp points (sec. 3.2.1).
-    first = values.argmax(axis=1)
-    last = n_points - 1 - cv2.flip(values, 1, dst=flipped).argmax(axis=1)
-    line_index = np.arange(len(first))
-    hit = values[line_index, first] != 0
+
+def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slice) -> None:
+    """dr: the points of a line, the left finger's outer face to the right one's; dr[:steps + 1]
+    and dr[-steps - 1:] lie under the fingers."""
+    n_poses, n_lines, n_points = len(poses), len(dw), len(dr)
+    ox, oy = line_origins(poses[:, 0, None], poses[:, 1, None], cos_t[:, None], sin_t[:, None], dw)  # (M, n)
+    inner = slice(steps + 1, n_points - 1 - steps)
 
     # Collision indicator I_c: an object pixel under a finger, at its line end (sec. 3.2.1) or
-    # within its thickness (swept: a finger lands on what lies there).
-    under_finger = hit & ((first <= steps) | (last >= n_points - 1 - steps))
-    per_line = (n_poses, n_lines)
-    found.collision[rows] = under_finger.reshape(per_line).any(axis=1)
-    found.has_point[rows] = hit.reshape(per_line)
+    # within its thickness (swept: a finger lands on what lies there). Among many poses the
+    # fingers are read first, so that those that collide (most, among random candidates) skip
+    # the rest; a few poses read every point at once (a second read's fixed cost is more than
+    # the points it saves).
+    if n_poses * n_lines <= ONE_READ_LINES:
+        px, py, values = _read(image, ox, oy, cos_t, sin_t, dr)
+        under_fingers = values[:, : steps + 1].any(axis=1) | values[:, n_points - 1 - steps :].any(axis=1)
+    else:
+        values = _read(image, ox, oy, cos_t, sin_t, np.concatenate([dr[: steps + 1], dr[inner.stop :]]))[2]
+        under_fingers = cv2.reduce(values, 1, cv2.REDUCE_MAX).ravel() != 0
+    collision = under_fingers.reshape(n_poses, n_lines).any(axis=1)
+    found.collision[rows] = collision
+    free = np.flatnonzero(~collision)
+    if free.size == 0:
+        return
+    if n_poses * n_lines <= ONE_READ_LINES:
+        lines = (free[:, None] * n_lines + np.arange(n_lines)).ravel()
+        px, py, values = px[lines, inner], py[lines, inner], values[lines, inner]
+    else:
+        px, py, values = _read(image, ox[free], oy[free], cos_t[free], sin_t[free], dr[inner])
+
+    # Between the fingers, every point: the first and last object pixel of each line are the
+    # outermost grasp points (sec. 3.2.1). Indices j into dr.
+    first = values.argmax(axis=1)
+    last = values.shape[1] - 1 - values[:, ::-1].argmax(axis=1)
+    line_index = np.arange(len(first))
+    per_line = (free.size, n_lines)
+    at = rows.start + free
+    found.has_point[at] = (values[line_index, first] != 0).reshape(per_line)
     for side, j in ((LEFT, first), (RIGHT, last)):
-        found.grasp_j[rows, side] = j.reshape(per_line)
-        found.point[rows, side, :, 0] = px[line_index, j].reshape(per_line)
-        found.point[rows, side, :, 1] = py[line_index, j].reshape(per_line)
+        found.grasp_j[at, side] = (j + inner.start).reshape(per_line)
+        found.point[at, side, :, 0] = px[line_index, j].reshape(per_line)
+        found.point[at, side, :, 1] = py[line_index, j].reshape(per_line)
 
 
 _SIDE_SIGN = np.array([1.0, -1.0])[:, None, None]
