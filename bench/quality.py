@@ -10,6 +10,8 @@ object's bounding box, as the dissertation drew its candidates (8.1.1). Measured
 - evaluations/s at a batch of 1,000 (refinement and EVAL call it in such batches): goal >= 50,000/s;
 - evaluations/s at a batch of 10,000 and with every pose scored (no early exit at a collision or miss);
 - the one-pose-at-a-time reference, and the cost over r and n like Fig. 3.14 (on the spoon).
+Times are this thread's CPU time (the cost on its core), least of several runs; the least wall
+time is kept beside it (on a shared machine it also holds other processes' turns on the core).
 Anchors: the dissertation's 2.04 ms per evaluation (490/s; sec. 8.1.2, Python on an i7-8750H).
 """
 from __future__ import annotations
@@ -78,20 +80,36 @@ def random_poses(mask: np.ndarray, count: int, seed: int) -> np.ndarray:
     return np.column_stack([xs, ys, rng.uniform(0, math.pi, count)])
 
 
+class Timing:
+    """Least CPU time (this thread's: what the work costs on its core) and least wall time of
+    ``repeats`` runs. On a shared machine the wall time also holds the time other processes had
+    the core; the other load only ever adds time, so the least of several runs is the measure."""
+
+    def __init__(self, fn, repeats: int) -> None:
+        self.cpu_s = self.wall_s = math.inf
+        for _ in range(repeats):
+            wall, cpu = time.perf_counter(), time.thread_time()
+            fn()
+            self.cpu_s = min(self.cpu_s, time.thread_time() - cpu)
+            self.wall_s = min(self.wall_s, time.perf_counter() - wall)
+
+
 def best_time_s(fn, repeats: int) -> float:
-    """Least wall time of ``repeats`` runs: the machine's other load only ever adds time."""
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return best
+    """Least CPU time of ``repeats`` runs."""
+    return Timing(fn, repeats).cpu_s
 
 
-def one_pose_us(mask: np.ndarray, poses: np.ndarray) -> tuple[float, float]:
-    """(median, max) over the poses of the least time of a one-pose call, in microseconds."""
-    times = [best_time_s(lambda p=p: evaluate_batch(mask, p[None], R_PX, W_PX, N_LINES), REPEATS) for p in poses]
-    return float(np.median(times)) * 1e6, float(np.max(times)) * 1e6
+def one_pose_us(mask: np.ndarray, poses: np.ndarray) -> dict[str, float]:
+    """Median and max over the poses of the least CPU time of a one-pose call, and the median
+    least wall time, in microseconds."""
+    timings = [Timing(lambda p=p: evaluate_batch(mask, p[None], R_PX, W_PX, N_LINES), REPEATS) for p in poses]
+    cpu = np.array([t.cpu_s for t in timings]) * 1e6
+    return dict(median=float(np.median(cpu)), worst=float(cpu.max()),
+                wall=float(np.median([t.wall_s for t in timings])) * 1e6)
+
+
+def rate(count: int, timing: Timing) -> dict[str, float]:
+    return dict(value=count / timing.cpu_s, wall_per_s=count / timing.wall_s)
 
 
 def main() -> None:
@@ -105,22 +123,25 @@ def main() -> None:
         mix = dict(collision=float(q.collision.mean()), missing=float(q.missing.mean()),
                    scored=float((~q.collision & ~q.missing).mean()))
         scored_poses = poses[~q.collision & ~q.missing]
-        median_us, worst_us = one_pose_us(mask, poses[:ONE_POSE_SAMPLES])
-        scored_us, _ = one_pose_us(mask, scored_poses[: ONE_POSE_SAMPLES // 4])
-        batch_s = best_time_s(lambda: evaluate_batch(mask, poses[:BATCH], R_PX, W_PX, N_LINES), REPEATS)
-        big_s = best_time_s(lambda: evaluate_batch(mask, poses, R_PX, W_PX, N_LINES), 3)
+        one = one_pose_us(mask, poses[:ONE_POSE_SAMPLES])
+        one_scored = one_pose_us(mask, scored_poses[: ONE_POSE_SAMPLES // 4])
+        batch = rate(BATCH, Timing(lambda: evaluate_batch(mask, poses[:BATCH], R_PX, W_PX, N_LINES), REPEATS))
+        big = rate(BIG_BATCH, Timing(lambda: evaluate_batch(mask, poses, R_PX, W_PX, N_LINES), 3))
         pool = random_poses(mask, 10 * BATCH, seed=1)
         pool_q = evaluate_batch(mask, pool, R_PX, W_PX, N_LINES)
         all_scored = pool[~pool_q.collision & ~pool_q.missing][:BATCH]
-        scored_s = best_time_s(lambda: evaluate_batch(mask, all_scored, R_PX, W_PX, N_LINES), REPEATS)
+        scored = rate(len(all_scored), Timing(lambda: evaluate_batch(mask, all_scored, R_PX, W_PX, N_LINES), REPEATS))
+        one_goal = f"goal <= {GOAL_ONE_POSE_US:.0f} us"
         rows += [
-            row(f"{name}: one pose per call, median ({setting})", median_us, "us",
-                f"goal <= {GOAL_ONE_POSE_US:.0f} us; diss. {ANCHOR_MS * 1000:.0f} us", worst_us=worst_us, **mix),
-            row(f"{name}: one scored pose per call, median", scored_us, "us", f"goal <= {GOAL_ONE_POSE_US:.0f} us"),
-            row(f"{name}: batch of {BATCH}, evaluations/s", BATCH / batch_s, "1/s", f"goal >= {GOAL_PER_S}/s; diss. 490/s"),
-            row(f"{name}: batch of {BATCH}, all scored, evaluations/s", len(all_scored) / scored_s, "1/s",
-                f"goal >= {GOAL_PER_S}/s"),
-            row(f"{name}: batch of {BIG_BATCH}, evaluations/s", BIG_BATCH / big_s, "1/s", "diss. 490/s"),
+            row(f"{name}: one pose per call, median CPU ({setting})", one["median"], "us",
+                f"{one_goal}; diss. {ANCHOR_MS * 1000:.0f} us", worst_us=one["worst"], wall_us=one["wall"], **mix),
+            row(f"{name}: one scored pose per call, median CPU", one_scored["median"], "us", one_goal,
+                wall_us=one_scored["wall"]),
+            row(f"{name}: batch of {BATCH}, evaluations per CPU s", batch.pop("value"), "1/s",
+                f"goal >= {GOAL_PER_S}/s; diss. 490/s", **batch),
+            row(f"{name}: batch of {BATCH}, all scored, evaluations per CPU s", scored.pop("value"), "1/s",
+                f"goal >= {GOAL_PER_S}/s", **scored),
+            row(f"{name}: batch of {BIG_BATCH}, evaluations per CPU s", big.pop("value"), "1/s", "diss. 490/s", **big),
         ]
         notes.append(f"{name}: {mix['collision']:.0%} collide, {mix['missing']:.0%} miss, {mix['scored']:.0%} scored")
 
@@ -138,8 +159,9 @@ def main() -> None:
             rows.append(row(f"spoon: batch per evaluation r={r} n={n}", seconds / SWEEP_POSES * 1e6, "us", "Fig. 3.14",
                             r_px=r, n_lines=n))
 
-    text = (f"One core ({pinning}); least time of {REPEATS} runs (one-pose rows: the median over {ONE_POSE_SAMPLES} "
-            f"poses of each pose's least time). Poses uniform in the object's bounding box, theta in [0, pi). "
+    text = (f"One core ({pinning}); least CPU time of {REPEATS} runs (this thread's CPU time: the cost on its core; "
+            f"the least wall time, which also holds other processes' turns on a shared core, is in wall_*; one-pose "
+            f"rows: the median over {ONE_POSE_SAMPLES} poses of each pose's least time). Poses uniform in the object's bounding box, theta in [0, pi). "
             + "; ".join(notes) + f". Batch equals reference on {N_REFERENCE} spoon poses: {same}. "
             f"Sweep: w = {W_PX} px, {SWEEP_POSES} poses per cell.")
     write_results("quality", rows, text)

@@ -9,6 +9,7 @@ import pytest
 
 from services.refine.quality import QualityBatch, evaluate_batch, evaluate_reference
 from services.refine.quality.batch import CHUNK_POINTS
+from services.refine.quality.projection import default_finger_thickness_px, swept_offsets_px
 from tests.refine import quality_shapes as shapes
 
 EXACT_FIELDS = ("collision", "missing", "contact", "rotation_direction")
@@ -67,7 +68,8 @@ def test_batch_equals_reference(name, r, w, n):
 def test_batch_equals_reference_across_chunks_and_many_lines():
     silhouette = SILHOUETTES["blobs1"]
     poses = random_poses(silhouette, 1300, seed=7, spread_px=20)
-    assert len(poses) > 2 * CHUNK_POINTS // (24 * 2 * 8)  # r = 80: 8 coarse points a side, 3 chunks
+    points = len(swept_offsets_px(80, default_finger_thickness_px(80))[0])  # read on each line
+    assert len(poses) > 2 * CHUNK_POINTS // (24 * points)  # 3 chunks or more
     assert_same(evaluate_batch(silhouette, poses, 80, 24, 24), evaluate_reference(silhouette, poses, 80, 24, 24))
 
 

@@ -45,10 +45,11 @@ from .projection import (
 from .result import LEFT, RIGHT, QualityBatch
 from .scoring import combined_score, feature_scores
 
-CHUNK_POINTS = 150_000
-"""Points read per inner step (poses x lines x points on a line): big enough to amortize numpy's
-per-call cost, small enough for the float32 maps to stay in cache; profiled (r = 120, n = 10:
-about 100 poses a step), and bounds the memory whatever r and n are."""
+CHUNK_POINTS = 500_000
+"""Points read per inner step (poses x lines x points on a line): the buffers are reused, so big
+steps cost no page faults and amortize numpy's per-call cost; profiled at r = 105, n = 10 (about
+380 poses a step: 150k-point steps were 1.3-1.6x slower, 1M no faster); bounds the memory (about
+5 MB of maps) whatever r and n are."""
 
 FEATURE_CHUNK_POSES = 4096
 """Poses whose high-level features are computed together: all of a typical call at once (numpy's
@@ -174,8 +175,8 @@ def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slic
         under_fingers = values[:, : steps + 1].any(axis=1) | values[:, n_points - 1 - steps :].any(axis=1)
     else:
         values = _read(image, ox, oy, cos_t, sin_t, np.concatenate([dr[: steps + 1], dr[inner.stop :]]))[2]
-        under_fingers = cv2.reduce(values, 1, cv2.REDUCE_MAX).ravel() != 0
-    collision = under_fingers.reshape(n_poses, n_lines).any(axis=1)
+        under_fingers = values.reshape(n_poses, -1).max(axis=1) != 0  # per pose, all its lines
+    collision = under_fingers.reshape(n_poses, -1).any(axis=1)
     found.collision[rows] = collision
     free = np.flatnonzero(~collision)
     if free.size == 0:
@@ -188,12 +189,14 @@ def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slic
 
     # Between the fingers, every point: the first and last object pixel of each line are the
     # outermost grasp points (sec. 3.2.1). Indices j into dr.
-    first = values.argmax(axis=1)
-    last = values.shape[1] - 1 - values[:, ::-1].argmax(axis=1)
+    # (argmax on bool stops at the first True: several times faster than on the uint8 values)
+    on = values != 0
+    first = on.argmax(axis=1)
+    last = on.shape[1] - 1 - cv2.flip(on.view(np.uint8), 1).view(bool).argmax(axis=1)
     line_index = np.arange(len(first))
     per_line = (free.size, n_lines)
     at = rows.start + free
-    found.has_point[at] = (values[line_index, first] != 0).reshape(per_line)
+    found.has_point[at] = on[line_index, first].reshape(per_line)
     for side, j in ((LEFT, first), (RIGHT, last)):
         found.grasp_j[at, side] = (j + inner.start).reshape(per_line)
         found.point[at, side, :, 0] = px[line_index, j].reshape(per_line)

@@ -70,7 +70,8 @@ def _summary(q: QualityBatch, k: int) -> list[str]:
 
 
 def draw_pose(silhouette, pose, open_width_px, finger_width_px, n_lines) -> tuple[np.ndarray, QualityBatch]:
-    """One pose over the silhouette, like Fig. 3.7: grasp rectangle (red), grasp lines (grey), the
+    """One pose over the silhouette, like Fig. 3.7: grasp rectangle (red) with the fingers'
+    footprints beyond it (thin red, their thickness), grasp lines (grey), the
     GRPV as segments from each finger to its grasp point (left turquoise, right purple), the
     contact region (red points) and contact normals (green). Returns (BGR image, the evaluation)."""
     mask = validate_inputs(silhouette, np.zeros((0, 3)), open_width_px, finger_width_px, n_lines).silhouette
@@ -91,6 +92,11 @@ def draw_pose(silhouette, pose, open_width_px, finger_width_px, n_lines) -> tupl
     corners = [in_image(sx * r / 2, sy * w / 2) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
     for a, b in zip(corners, corners[1:] + corners[:1]):
         view.line(img, a, b, RECTANGLE, 2)
+    t = q.finger_thickness_px  # the fingers' footprints, swept for the collision indicator
+    for side in (-1, 1):
+        footprint = [in_image(side * (r / 2 + u), v * w / 2) for u, v in ((0, -1), (t, -1), (t, 1), (0, 1))]
+        for a, b in zip(footprint, footprint[1:]):
+            view.line(img, a, b, RECTANGLE, 1)
 
     normal_len = 0.1 * r
     for e, finger_dr in ((LEFT, -r / 2), (RIGHT, r / 2)):
