@@ -39,6 +39,7 @@ BIG_BATCH = 10_000
 ONE_POSE_SAMPLES = 200
 N_REFERENCE = 200
 REPEATS = 7
+ONE_POSE_REPEATS = 15
 SWEEP_R_PX = (40, 80, 120, 160, 200)
 SWEEP_N = (1, 5, 10, 20)
 SWEEP_POSES = 2_000
@@ -102,7 +103,7 @@ def best_time_s(fn, repeats: int) -> float:
 def one_pose_us(mask: np.ndarray, poses: np.ndarray) -> dict[str, float]:
     """Median and max over the poses of the least CPU time of a one-pose call, and the median
     least wall time, in microseconds."""
-    timings = [Timing(lambda p=p: evaluate_batch(mask, p[None], R_PX, W_PX, N_LINES), REPEATS) for p in poses]
+    timings = [Timing(lambda p=p: evaluate_batch(mask, p[None], R_PX, W_PX, N_LINES), ONE_POSE_REPEATS) for p in poses]
     cpu = np.array([t.cpu_s for t in timings]) * 1e6
     return dict(median=float(np.median(cpu)), worst=float(cpu.max()),
                 wall=float(np.median([t.wall_s for t in timings])) * 1e6)
@@ -161,7 +162,7 @@ def main() -> None:
 
     text = (f"One core ({pinning}); least CPU time of {REPEATS} runs (this thread's CPU time: the cost on its core; "
             f"the least wall time, which also holds other processes' turns on a shared core, is in wall_*; one-pose "
-            f"rows: the median over {ONE_POSE_SAMPLES} poses of each pose's least time). Poses uniform in the object's bounding box, theta in [0, pi). "
+            f"rows: the median over {ONE_POSE_SAMPLES} poses of each pose's least time of {ONE_POSE_REPEATS}). Poses uniform in the object's bounding box, theta in [0, pi). "
             + "; ".join(notes) + f". Batch equals reference on {N_REFERENCE} spoon poses: {same}. "
             f"Sweep: w = {W_PX} px, {SWEEP_POSES} poses per cell.")
     write_results("quality", rows, text)

@@ -19,6 +19,7 @@ an elementwise operation over long rows of poses. QualityBatch gets pose-first c
 """
 from __future__ import annotations
 
+import functools
 import threading
 from dataclasses import dataclass
 
@@ -79,6 +80,16 @@ def _buffers(n_rows: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.nda
     return tuple(a[:size].reshape(n_rows, n_points) for a in held)
 
 
+@functools.lru_cache(maxsize=64)
+def _line_geometry(r: float, w: float, n_lines: int, t: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(dw, dr, steps) for a gripper size, made once: callers (the refinement, the service) score
+    batch after batch with the same widths. The arrays are read-only."""
+    dw = line_offsets_px(w, n_lines)
+    dr, steps = swept_offsets_px(r, t)
+    dw.flags.writeable = dr.flags.writeable = False
+    return dw, dr, steps
+
+
 def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
                    params: QualityParams = DEFAULT_QUALITY, *, finger_thickness_px=None) -> QualityBatch:
     """Score N grasp poses on one silhouette (dissertation chapter 3).
@@ -96,12 +107,11 @@ def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
     """
     inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines, finger_thickness_px)
     r, w, n_lines = inputs.open_width_px, inputs.finger_width_px, inputs.n_lines
-    dw = line_offsets_px(w, n_lines)
-    out = QualityBatch.allocate(inputs.poses, dw, r, w, inputs.finger_thickness_px)
+    dw, dr, steps = _line_geometry(r, w, n_lines, inputs.finger_thickness_px)
+    out = QualityBatch.allocate(inputs.poses, dw.copy(), r, w, inputs.finger_thickness_px)
     n_poses = len(inputs.poses)
     if n_poses == 0:
         return out
-    dr, steps = swept_offsets_px(r, inputs.finger_thickness_px)
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
 
     # The search, chunk by chunk: per line its first and last object point (index into dr, and
