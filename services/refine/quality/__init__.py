@@ -4,6 +4,10 @@
     result = evaluate_batch(silhouette, poses, open_width_px=120, finger_width_px=20, n_lines=10)
     result.score, result.features  # (N,), (N, 4) = (D_t, R_r deg, S_a deg, S_f px)
 
+The fingers' thickness is swept for the collision indicator (keyword ``finger_thickness_px``;
+default: the 2F-85's at the scale of the open width r). Where this departs from the text of
+chapter 3, and why, is written in reference.py.
+
 Pure numpy/OpenCV: no Zenoh here. ``evaluate_batch`` is the fast, vectorized path;
 ``evaluate_reference`` the readable one-pose-at-a-time path it is tested against.
 """
