@@ -13,15 +13,12 @@ def feature_scores(features: np.ndarray, finger_width_px: float, params: Quality
     """(..., 4) scores in [0, 1] of (D_t, R_r deg, S_a deg, S_f px): each a line through (0, 1) and
     (tau, 0), clamped; S_f through (0, 1), (w/4, 0.75), (w/2, 0) (sec. 3.3). Rows must be finite."""
     knots_px = np.asarray(FORCE_PLACEMENT_KNOTS_W) * finger_width_px
-    return np.stack(
-        [
-            np.interp(features[..., 0], (0.0, params.translation_zero_score), (1.0, 0.0)),
-            np.interp(features[..., 1], (0.0, params.rotation_zero_score_deg), (1.0, 0.0)),
-            np.interp(features[..., 2], (0.0, params.slippage_angle_zero_score_deg), (1.0, 0.0)),
-            np.interp(features[..., 3], knots_px, FORCE_PLACEMENT_KNOT_SCORES),
-        ],
-        axis=-1,
-    )
+    scores = np.empty(features.shape)  # filled column by column (np.stack costs more than the work for one pose)
+    scores[..., 0] = np.interp(features[..., 0], (0.0, params.translation_zero_score), (1.0, 0.0))
+    scores[..., 1] = np.interp(features[..., 1], (0.0, params.rotation_zero_score_deg), (1.0, 0.0))
+    scores[..., 2] = np.interp(features[..., 2], (0.0, params.slippage_angle_zero_score_deg), (1.0, 0.0))
+    scores[..., 3] = np.interp(features[..., 3], knots_px, FORCE_PLACEMENT_KNOT_SCORES)
+    return scores
 
 
 def combined_score(scores: np.ndarray, params: QualityParams = DEFAULT_QUALITY) -> np.ndarray:
