@@ -1,18 +1,29 @@
-"""The quality measure of chapter 3 for N poses at once, vectorized with numpy.
+"""The quality measure of chapter 3 for N poses at once, vectorized with numpy and OpenCV.
 
-Same algorithm and results as reference.py. The work per pose is the dissertation's search
-(sec. 3.2.1): the two end points, the coarse points every d_step from each end, and up to d_step - 1
-points of fine backward search behind each coarse hit, all gathered in a few array operations;
-the high-level features are then reductions over the n lines.
+Same algorithm and results as reference.py. Every grasp line is read at every point, 1 px apart
+(sec. 3.2.1's points; its coarse d_step search is not used: see reference.py), from the left
+finger's outer face to the right one's, by cv2.remap (nearest pixel, outside the image = 0):
+first the points under the fingers (the collision indicator: an object pixel at a line's end or
+within the finger's thickness), then, for the poses that do not collide, the points between the
+fingers, whose first and last object pixel on each line are the outermost grasp points. The
+high-level features are reductions over the n lines, computed once for all scored poses.
 
-Layout: per-line arrays are (side, line, pose) and per-point arrays (point, ..., pose), the pose
-axis last, so that every reduction over points, lines or sides is an elementwise operation over
-long rows of poses (numpy reduces short trailing axes slowly). QualityBatch gets pose-first copies.
+Cost follows the poses, not the image: the mask is read only at the points the poses' lines
+cover (remap reads the caller's array in place: no crop, conversion or whole-image map), and the
+contact normals' windows only around the contact pixels (normals.window_sums_at). Validation
+makes one pass over the mask in C (inputs.py).
+
+Layout: the search's arrays are (pose, line, point), what remap fills; the features' per-line
+arrays are (side, line, pose), the pose axis last, so that every reduction over lines or sides is
+an elementwise operation over long rows of poses. QualityBatch gets pose-first copies.
 """
 from __future__ import annotations
 
+import functools
+import threading
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from . import normals
@@ -25,198 +36,230 @@ from .params import (
     QualityParams,
 )
 from .projection import (
-    closing_offsets_px,
-    coarse_step,
     line_offsets_px,
     line_origins,
-    points_on_lines,
     pose_directions,
-    reach_px,
+    sample_points,
+    swept_offsets_px,
     to_gripper_frame,
 )
 from .result import LEFT, RIGHT, QualityBatch
 from .scoring import combined_score, feature_scores
 
-CHUNK_POINTS = 200_000
-"""Coarse points per inner step (poses x lines x points): big enough to amortize numpy's per-call
-cost, small enough for the temporaries to stay in cache; profiled (about 1000 poses at r = 120,
-n = 10), and bounds the memory whatever r and n are."""
+CHUNK_POINTS = 500_000
+"""Points read per inner step (poses x lines x points on a line): the buffers are reused, so big
+steps cost no page faults and amortize numpy's per-call cost; profiled at r = 105, n = 10 (about
+380 poses a step: 150k-point steps were 1.3-1.6x slower, 1M no faster); bounds the memory (about
+5 MB of maps) whatever r and n are."""
+
+FEATURE_CHUNK_POSES = 4096
+"""Poses whose high-level features are computed together: all of a typical call at once (numpy's
+cost per call, not per element, dominates below a few hundred), bounded memory above."""
+
+ONE_READ_LINES = 40
+"""[choice] Up to this many lines in a chunk (4 poses at n = 10) the search reads every point of
+them in one pass instead of the fingers first (profiled: below it a second pass costs more than
+the points it saves; both give the same result)."""
+
+MAX_REMAP_ROWS = 32_000
+"""cv2.remap refuses maps of 2**15 - 1 rows or more: a chunk holds at most this many lines."""
+
+
+_WORKSPACE = threading.local()
+
+
+def _buffers(n_rows: int, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, values) work arrays of (n_rows, n_points), kept per thread and reused: fresh
+    big arrays cost page faults on every chunk (measured here: 1.2 ms instead of 0.15 ms for the
+    points of 100 poses), and the maps are the largest arrays of a call."""
+    size = n_rows * n_points
+    held = getattr(_WORKSPACE, "arrays", None)
+    if held is None or held[0].size < size:
+        held = (np.empty(size, np.float32), np.empty(size, np.float32), np.empty(size, np.uint8))
+        _WORKSPACE.arrays = held
+    return tuple(a[:size].reshape(n_rows, n_points) for a in held)
+
+
+@functools.lru_cache(maxsize=64)
+def _line_geometry(r: float, w: float, n_lines: int, t: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """(dw, dr, steps) for a gripper size, made once: callers (the refinement, the service) score
+    batch after batch with the same widths. The arrays are read-only."""
+    dw = line_offsets_px(w, n_lines)
+    dr, steps = swept_offsets_px(r, t)
+    dw.flags.writeable = dr.flags.writeable = False
+    return dw, dr, steps
 
 
 def evaluate_batch(silhouette, poses, open_width_px, finger_width_px, n_lines,
-                   params: QualityParams = DEFAULT_QUALITY) -> QualityBatch:
+                   params: QualityParams = DEFAULT_QUALITY, *, finger_thickness_px=None) -> QualityBatch:
     """Score N grasp poses on one silhouette (dissertation chapter 3).
 
     silhouette: (H, W) bool or uint8 array, nonzero = object (a binary mask: 0/1 or 0/255).
-    poses: (N, 3) array of (x_px = column, y_px = row, theta_rad), theta the angle of the closing
-        direction from the image +x axis towards +y; every centre inside the image.
+    poses: (N, 3) array of (x_px, y_px, theta_rad), theta the angle of the closing direction from
+        the image +x axis towards +y; every centre inside the image.
     open_width_px: r, the open gripper's width in the image; finger_width_px: w; n_lines: n in [1, w].
     params: the tunable values of the measure (thresholds of sec. 3.2.1 and 3.3).
+    finger_thickness_px: t, each finger's thickness along the closing direction; an object pixel
+        under it is a collision. None: the 2F-85's (services/core/gripper.py) at the scale of r,
+        r being the projected stroke. 0: only the line ends are checked, as in sec. 3.2.1.
 
     Returns a :class:`QualityBatch`. Raises :class:`QualityInputError` (a ValueError) on bad input.
     """
-    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines)
-    r, w = inputs.open_width_px, inputs.finger_width_px
-    dw = line_offsets_px(w, inputs.n_lines)
-    out = QualityBatch.allocate(inputs.poses, dw, r, w)
-    if len(inputs.poses) == 0:
+    inputs = validate_inputs(silhouette, poses, open_width_px, finger_width_px, n_lines, finger_thickness_px)
+    r, w, n_lines = inputs.open_width_px, inputs.finger_width_px, inputs.n_lines
+    dw, dr, steps = _line_geometry(r, w, n_lines, inputs.finger_thickness_px)
+    out = QualityBatch.allocate(inputs.poses, dw.copy(), r, w, inputs.finger_thickness_px)
+    n_poses = len(inputs.poses)
+    if n_poses == 0:
         return out
-    canvas = _Canvas.around(inputs.silhouette, inputs.poses, reach_px(r, w))
-    plan = _SearchPlan.for_line(closing_offsets_px(r))
     cos_t, sin_t = pose_directions(inputs.poses[:, 2])
-    chunk = max(1, CHUNK_POINTS // (inputs.n_lines * plan.coarse.size))
-    for start in range(0, len(inputs.poses), chunk):
+
+    # The search, chunk by chunk: per line its first and last object point (index into dr, and
+    # the image point read there) and whether it has one; per pose the collision indicator.
+    found = _Found.allocate(n_poses, n_lines)
+    chunk = max(1, min(CHUNK_POINTS // (n_lines * len(dr)), MAX_REMAP_ROWS // n_lines))
+    for start in range(0, n_poses, chunk):
         rows = slice(start, start + chunk)
-        _evaluate_chunk(canvas, plan, inputs.poses[rows], cos_t[rows], sin_t[rows], out, rows, params)
+        _search(inputs.image, dr, steps, inputs.poses[rows], cos_t[rows], sin_t[rows], dw, found, rows)
+    out.collision[:] = found.collision
+
+    # GRPV (eq. 3.4) and the grasp points of the free poses; the missing indicator I_m.
+    free = np.flatnonzero(~found.collision)
+    has_point = found.has_point[free]  # (F, n): a line with an object point has one on both sides
+    out.grasp_distance_px[free] = np.where(has_point[:, None, :], dr[found.grasp_j[free]], np.nan)
+    out.grasp_point_px[free] = np.where(has_point[:, None, :, None], found.point[free], np.nan)
+    out.missing[free] = ~has_point.any(axis=1)
+
+    # The high-level features of the poses with grasp points, (side, line, pose) per chunk.
+    valid = free[~out.missing[free]]
+    for start in range(0, len(valid), FEATURE_CHUNK_POSES):
+        at = valid[start : start + FEATURE_CHUNK_POSES]
+        point = found.point[at].transpose(3, 1, 2, 0)  # (xy, side, n, V)
+        pixel = np.rint(point[0]).astype(np.intp), np.rint(point[1]).astype(np.intp)
+        _features(inputs.image, out, at, out.grasp_distance_px[at].transpose(1, 2, 0), found.has_point[at].T, pixel,
+                  cos_t[at], sin_t[at], params)
     return out
 
 
-@dataclass(frozen=True)
-class _Canvas:
-    """The part of the silhouette the poses can reach, within the image and a zero border of the
-    normal window's radius around it. A point beyond the canvas is clipped onto that border, which
-    is background, so every grasp point and normal window is read without bounds checks and the
-    canvas never outgrows the image, whatever the gripper's size."""
+@dataclass
+class _Found:
+    """What the search found, per pose (N) and line (n)."""
 
-    mask: np.ndarray  # flat uint8 (0/1) of the canvas
-    sum_x: np.ndarray  # flat float32 window sums of eqs. (3.9)-(3.10)
-    sum_y: np.ndarray
-    x_range: tuple[int, int]  # first and last image column the canvas covers
-    y_range: tuple[int, int]  # first and last image row
+    collision: np.ndarray  # (N,) bool
+    has_point: np.ndarray  # (N, n) bool: the line has an object point between its ends
+    grasp_j: np.ndarray  # (N, 2, n) index into dr of the first (LEFT) and last (RIGHT) such point
+    point: np.ndarray  # (N, 2, n, 2) float32 image (x, y) read there
 
     @classmethod
-    def around(cls, mask: np.ndarray, poses: np.ndarray, reach: int) -> "_Canvas":
-        height, width = mask.shape
-        border = normals.WINDOW_RADIUS
-        x0 = max(int(np.floor(poses[:, 0].min())) - reach - border, -border)
-        y0 = max(int(np.floor(poses[:, 1].min())) - reach - border, -border)
-        x1 = min(int(np.ceil(poses[:, 0].max())) + reach + border, width - 1 + border)
-        y1 = min(int(np.ceil(poses[:, 1].max())) + reach + border, height - 1 + border)
-        canvas = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
-        cx0, cy0, cx1, cy1 = max(x0, 0), max(y0, 0), min(x1, width - 1), min(y1, height - 1)
-        canvas[cy0 - y0 : cy1 - y0 + 1, cx0 - x0 : cx1 - x0 + 1] = mask[cy0 : cy1 + 1, cx0 : cx1 + 1]
-        sum_x, sum_y = normals.window_sum_maps(canvas)
-        return cls(canvas.ravel(), sum_x.ravel(), sum_y.ravel(), (x0, x1), (y0, y1))
-
-    def index(self, px: np.ndarray, py: np.ndarray) -> np.ndarray:
-        """Flat canvas index of the pixel nearest to image points (x, y). Overwrites px and py."""
-        (x0, x1), (y0, y1) = self.x_range, self.y_range
-        np.clip(np.rint(px, out=px), x0, x1, out=px)
-        np.clip(np.rint(py, out=py), y0, y1, out=py)
-        stride = x1 - x0 + 1
-        py *= stride
-        py += px
-        py -= y0 * stride + x0  # still exact: whole numbers far below 2**53
-        return py.astype(np.intp)
-
-    def on_object(self, origin_x, origin_y, cos_t, sin_t, dr) -> np.ndarray:
-        """Pixel values (bool) at the points dr along lines from the given centres (broadcast)."""
-        return self.mask[self.index(*points_on_lines(origin_x, origin_y, cos_t, sin_t, dr))].view(bool)
+    def allocate(cls, n_poses: int, n_lines: int) -> "_Found":
+        return cls(np.zeros(n_poses, bool), np.zeros((n_poses, n_lines), bool), np.zeros((n_poses, 2, n_lines), np.intp),
+                   np.zeros((n_poses, 2, n_lines, 2), np.float32))
 
 
-@dataclass(frozen=True)
-class _SearchPlan:
-    """The points of a grasp line the search reads, as indices j into dr (sec. 3.2.1, eqs. 3.5-3.6):
-    the coarse points every d_step from the left end (j = d_step, 2 d_step, ...) and from the right
-    end, and the d_step - 1 points behind a coarse hit (the next one back is the previous coarse
-    point or the end point, a 0: the fine search ends there at the latest)."""
-
-    dr: np.ndarray  # (J + 1,) dr_j
-    coarse: np.ndarray  # (K, 2): the k-th coarse point from the left end, from the right end
-    behind: np.ndarray  # (d_step - 1, 2): offsets from a coarse hit back towards each end
-    toward_end: np.ndarray  # (2,): -1 (left), +1 (right)
-
-    @classmethod
-    def for_line(cls, dr: np.ndarray) -> "_SearchPlan":
-        last = len(dr) - 1
-        step = coarse_step(last)
-        coarse = np.arange(step, last, step)  # K >= 1 since r > 1
-        toward_end = np.array([-1, 1])
-        behind = np.arange(1, step)[:, None] * toward_end
-        return cls(dr, np.stack([coarse, last - coarse], axis=1), behind, toward_end)
+def _read(image, ox, oy, cos_t, sin_t, dr) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, value) at the points dr of every line (origins (M, n)): (M * n, len(dr)) arrays, in
+    this thread's reused buffers (valid until the next read)."""
+    n_poses, n_lines = ox.shape
+    px, py, values = _buffers(n_poses * n_lines, len(dr))
+    shape = (n_poses, n_lines, len(dr))
+    sample_points(ox[:, :, None], oy[:, :, None], cos_t[:, None, None], sin_t[:, None, None], dr,
+                  out=(px.reshape(shape), py.reshape(shape)))
+    cv2.remap(image, px, py, cv2.INTER_NEAREST, dst=values, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return px, py, values
 
 
-def _first_true(mask: np.ndarray, axis: int) -> np.ndarray:
-    """Index of the first True along ``axis`` (its length where there is none)."""
-    size = mask.shape[axis]
-    rank = np.arange(size, 0, -1, dtype=np.int16).reshape((size,) + (1,) * (mask.ndim - axis - 1))
-    return size - (mask * rank).max(axis=axis, initial=0)
+def _search(image, dr, steps, poses, cos_t, sin_t, dw, found: _Found, rows: slice) -> None:
+    """dr: the points of a line, the left finger's outer face to the right one's; dr[:steps + 1]
+    and dr[-steps - 1:] lie under the fingers."""
+    n_poses, n_lines, n_points = len(poses), len(dw), len(dr)
+    ox, oy = line_origins(poses[:, 0, None], poses[:, 1, None], cos_t[:, None], sin_t[:, None], dw)  # (M, n)
+    inner = slice(steps + 1, n_points - 1 - steps)
 
-
-def _last_true(mask: np.ndarray, axis: int) -> np.ndarray:
-    """Index of the last True along ``axis`` (-1 where there is none)."""
-    size = mask.shape[axis]
-    rank = np.arange(1, size + 1, dtype=np.int16).reshape((size,) + (1,) * (mask.ndim - axis - 1))
-    return (mask * rank).max(axis=axis, initial=0) - 1
-
-
-def _evaluate_chunk(canvas: _Canvas, plan: _SearchPlan, poses, cos_t, sin_t, out: QualityBatch, rows: slice,
-                    params: QualityParams) -> None:
-    dw = out.line_offset_px
-    ox, oy = line_origins(poses[:, 0], poses[:, 1], cos_t, sin_t, dw[:, None])  # (n, M)
-
-    # Collision indicator I_c: an end point on the object; the search stops there (sec. 3.2.1).
-    ends = canvas.on_object(ox, oy, cos_t, sin_t, plan.dr[[0, -1]][:, None, None])  # (2, n, M)
-    collision = ends.any(axis=(0, 1))
-    out.collision[rows] = collision
+    # Collision indicator I_c: an object pixel under a finger, at its line end (sec. 3.2.1) or
+    # within its thickness (swept: a finger lands on what lies there). Among many poses the
+    # fingers are read first, so that those that collide (most, among random candidates) skip
+    # the rest; a few poses read every point at once (a second read's fixed cost is more than
+    # the points it saves).
+    if n_poses * n_lines <= ONE_READ_LINES:
+        px, py, values = _read(image, ox, oy, cos_t, sin_t, dr)
+        under_fingers = values[:, : steps + 1].any(axis=1) | values[:, n_points - 1 - steps :].any(axis=1)
+    else:
+        values = _read(image, ox, oy, cos_t, sin_t, np.concatenate([dr[: steps + 1], dr[inner.stop :]]))[2]
+        under_fingers = values.reshape(n_poses, -1).max(axis=1) != 0  # per pose, all its lines
+    collision = under_fingers.reshape(n_poses, -1).any(axis=1)
+    found.collision[rows] = collision
     free = np.flatnonzero(~collision)
-    ox, oy, cos_t, sin_t = ox[:, free], oy[:, free], cos_t[free], sin_t[free]
+    if free.size == 0:
+        return
+    if n_poses * n_lines <= ONE_READ_LINES:
+        lines = (free[:, None] * n_lines + np.arange(n_lines)).ravel()
+        px, py, values = px[lines, inner], py[lines, inner], values[lines, inner]
+    else:
+        px, py, values = _read(image, ox[free], oy[free], cos_t[free], sin_t[free], dr[inner])
 
-    # Coarse search from both ends, every d_step points: (K, 2, n, F).
-    coarse = canvas.on_object(ox, oy, cos_t, sin_t, plan.dr[plan.coarse][:, :, None, None])
-    first = _first_true(coarse, axis=0)  # (2, n, F); K where the line has no grasp point
-    has_point = first < len(plan.coarse)
-    grasp_j = plan.coarse[np.minimum(first, len(plan.coarse) - 1), np.arange(2)[:, None, None]]
-
-    # Fine backward search on the lines that have a coarse hit: step back until the first 0.
-    side, line, pose = np.nonzero(has_point)
-    behind_j = grasp_j[side, line, pose] + plan.behind[:, side]  # (d_step - 1, T)
-    values = canvas.on_object(ox[line, pose], oy[line, pose], cos_t[pose], sin_t[pose], plan.dr[behind_j])
-    grasp_j[side, line, pose] += _first_true(~values, axis=0) * plan.toward_end[side]
-
-    # GRPV (eq. 3.4) and the grasp points.
-    gx, gy = points_on_lines(ox, oy, cos_t, sin_t, plan.dr[grasp_j])  # (2, n, F)
-    distance = np.where(has_point, plan.dr[grasp_j], np.nan)
+    # Between the fingers, every point: the first and last object pixel of each line are the
+    # outermost grasp points (sec. 3.2.1). Indices j into dr.
+    # (argmax on bool stops at the first True: several times faster than on the uint8 values)
+    on = values != 0
+    first = on.argmax(axis=1)
+    last = on.shape[1] - 1 - cv2.flip(on.view(np.uint8), 1).view(bool).argmax(axis=1)
+    line_index = np.arange(len(first))
+    per_line = (free.size, n_lines)
     at = rows.start + free
-    out.grasp_distance_px[at] = distance.transpose(2, 0, 1)
-    out.grasp_point_px[at] = np.where(has_point[..., None], np.stack([gx, gy], axis=-1), np.nan).transpose(2, 0, 1, 3)
-    pixel = canvas.index(gx, gy)
-    valid = has_point.any(axis=1).all(axis=0)
-    out.missing[at] = ~valid
-
-    v = np.flatnonzero(valid)
-    if v.size:
-        _features(canvas, out, at[v], distance[..., v], has_point[..., v], pixel[..., v], cos_t[v], sin_t[v], params)
+    found.has_point[at] = on[line_index, first].reshape(per_line)
+    for side, j in ((LEFT, first), (RIGHT, last)):
+        found.grasp_j[at, side] = (j + inner.start).reshape(per_line)
+        found.point[at, side, :, 0] = px[line_index, j].reshape(per_line)
+        found.point[at, side, :, 1] = py[line_index, j].reshape(per_line)
 
 
-def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
+_SIDE_SIGN = np.array([1.0, -1.0])[:, None, None]
+"""Per side (LEFT, RIGHT): the sign that turns a grasp distance into how far along its closing the
+finger meets that point (the left finger closes towards {G} +x, the right one towards -x)."""
+
+
+
+
+def _features(image, out, rows, distance, has_point, pixel, cos_t, sin_t, params: QualityParams) -> None:
     """High-level features (sec. 3.2.2) and the score (sec. 3.3) of V poses with grasp points on
-    both sides. Per-line arrays are (side, line, V); ``pixel`` is the grasp points' canvas index."""
-    dw = out.line_offset_px[:, None]  # (n, 1)
+    both sides. ``distance`` and ``pixel`` (the grasp points' cols, rows) are (side, line, V);
+    ``has_point`` is (line, V): a line with an object pixel has its grasp point on both sides."""
+    dw = out.line_offset_px
     line = np.arange(len(dw))[:, None]
-    d_l, d_r = distance[LEFT], distance[RIGHT]  # (n, V)
 
-    # Primary contacts: the point each finger meets first; on a flat face several lines tie.
-    d_left = np.where(has_point[LEFT], d_l, np.inf).min(axis=0)
-    d_right = np.where(has_point[RIGHT], d_r, -np.inf).max(axis=0)
-    ties = has_point & (distance == np.stack([d_left, d_right])[:, None, :])
-    tie_lo, tie_hi = _first_true(ties, axis=1), _last_true(ties, axis=1)  # (2, V)
+    # Primary contacts: the point each finger meets first (min GRPV^L, max GRPV^R); on a flat
+    # face several lines tie. ``behind``: how much later a finger meets each grasp point.
+    met = np.where(has_point, _SIDE_SIGN * distance, np.inf)  # (2, n, V)
+    first_met = met.min(axis=1)  # (2, V): d_left and -d_right
+    behind = met - first_met[:, None]
 
-    # Translation predictor, eq. (3.14).
-    translation_ratio = np.abs((d_left + d_right) / out.open_width_px)
-    out.translation_px[rows] = (d_left + d_right) / 2
+    # Translation predictor, eq. (3.14): d_left + d_right.
+    centre_px = first_met[LEFT] - first_met[RIGHT]
+    translation_ratio = np.abs(centre_px / out.open_width_px)
+    out.translation_px[rows] = centre_px / 2
 
     # Primary and secondary contacts (sec. 3.2.1).
-    near_primary = np.stack([d_l - d_left, d_right - d_r]) <= params.secondary_contact_tol_px
-    contact = has_point & near_primary
+    contact = behind <= params.secondary_contact_tol_px
     out.contact[rows] = contact.transpose(2, 0, 1)
 
+    # The first and last line of: the tied primaries, the contacts, the grasp region (each side);
+    # dw increases with the line index, so a set of lines spans dw[first] .. dw[last].
+    sets = np.empty((3,) + contact.shape, bool)
+    np.equal(behind, 0, out=sets[0])
+    sets[1] = contact
+    sets[2] = has_point
+    tie_lo, cpd_lo, region_lo = sets.argmax(axis=2)  # (2, V) each
+    tie_hi, cpd_hi, region_hi = len(dw) - 1 - sets[:, :, ::-1].argmax(axis=2)
+
     # Contact normals, eq. (3.8), at the contact pixels; a symmetric window faces the finger.
-    facing = np.array([-1.0, 1.0])[:, None, None]  # -F^e in {G} x, per side
-    nx, ny = normals.unit_normals(
-        canvas.sum_x[pixel].astype(np.float64), canvas.sum_y[pixel].astype(np.float64), facing * cos_t, facing * sin_t
-    )
-    out.normal[rows] = np.where(contact[..., None], np.stack([nx, ny], axis=-1), np.nan).transpose(2, 0, 1, 3)
+    facing = -_SIDE_SIGN  # -F^e in {G} x
+    sum_x, sum_y = np.zeros(contact.shape), np.zeros(contact.shape)
+    sum_x[contact], sum_y[contact] = normals.window_sums_at(image, pixel[0][contact], pixel[1][contact])
+    nx, ny = normals.unit_normals(sum_x, sum_y, facing * cos_t, facing * sin_t)
+    normal = np.empty(contact.shape + (2,))
+    normal[..., 0], normal[..., 1] = nx, ny
+    normal[~contact] = np.nan
+    out.normal[rows] = normal.transpose(2, 0, 1, 3)
 
     # Contact angles, eq. (3.16): angle between F^e and -N, signed by N_y in {G}.
     n_gx, n_gy = to_gripper_frame(nx, ny, cos_t, sin_t)
@@ -224,38 +267,37 @@ def _features(canvas, out, rows, distance, has_point, pixel, cos_t, sin_t, param
     beta = np.where(contact, np.where(n_gy >= 0, angle, -angle), 0.0)
     out.contact_angle_deg[rows] = np.where(contact, beta, np.nan).transpose(2, 0, 1)
 
-    # Type-I slippage, eqs. (3.17)-(3.18).
-    beta_sum = beta.sum(axis=1)  # (2, V)
-    slippage_indicator = np.abs(beta).sum(axis=1) - np.abs(beta_sum)
+    # Type-I slippage, eqs. (3.17)-(3.18). Summed line by line: cumsum is sequential whatever the
+    # layout, as the reference's sum (a plain sum may pair terms differently for one pose than
+    # for many, changing the last bit).
+    terms = np.empty((2,) + beta.shape)
+    terms[0] = beta
+    np.abs(beta, out=terms[1])
+    beta_sum, abs_sum = np.cumsum(terms, axis=2)[:, :, -1]  # (2, V) each
+    slippage_indicator = abs_sum - np.abs(beta_sum)
     mean_abs = np.abs(beta_sum / contact.sum(axis=1))
     slip_angle = np.where(slippage_indicator <= SLIPPAGE_INDICATOR_ZERO_TOL_DEG, mean_abs, 0.0).sum(axis=0) / 2
 
     # Type-II slippage, eqs. (3.19)-(3.20).
-    def extent(mask):
-        return np.where(mask, dw, np.inf).min(axis=1), np.where(mask, dw, -np.inf).max(axis=1)
-
-    cpd_min, cpd_max = extent(contact)
-    region_min, region_max = extent(has_point)
-    offsets = np.abs((cpd_min + cpd_max) / 4 + (region_min + region_max) / 2 / 2)
+    offsets = np.abs((dw[cpd_lo] + dw[cpd_hi]) / 4 + (dw[region_lo] + dw[region_hi]) / 2 / 2)
     force_offset = (offsets[LEFT] + offsets[RIGHT]) / 2
 
     # Rotation predictor, eq. (3.15): no couple where the tied primaries of the two sides overlap;
     # else pivots nearest the other side, and the potential after-rotation contact regions past
     # the rotation centre's line (see reference.py).
     sense = np.where(tie_hi[LEFT] < tie_lo[RIGHT], 1, np.where(tie_hi[RIGHT] < tie_lo[LEFT], -1, 0))
-    pivot_l = np.where(sense > 0, tie_hi[LEFT], tie_lo[LEFT])
-    pivot_r = np.where(sense > 0, tie_lo[RIGHT], tie_hi[RIGHT])
-    past_centre = sense * (2 * line - (pivot_l + pivot_r))  # (n, V); > 0: towards the right pivot
-    parcr_l = has_point[LEFT] & (past_centre >= 0)
-    parcr_r = has_point[RIGHT] & (past_centre <= 0)
-    a_l = np.degrees(np.arctan2(d_l - d_left, np.abs(dw - dw[pivot_l, 0])))
-    a_r = np.degrees(np.arctan2(d_right - d_r, np.abs(dw - dw[pivot_r, 0])))
-    smallest = np.minimum(np.where(parcr_l, a_l, np.inf).min(axis=0), np.where(parcr_r, a_r, np.inf).min(axis=0))
+    side_sense = _SIDE_SIGN[:, :, 0] * sense  # (2, V): > 0 where the side's pivot is its last tie
+    pivot = np.where(side_sense > 0, tie_hi, tie_lo)
+    past_centre = sense * (2 * line - pivot.sum(axis=0))  # (n, V); > 0: towards the right pivot
+    parcr = has_point & (_SIDE_SIGN * past_centre >= 0)  # left: past_centre >= 0, right: <= 0
+    a = np.degrees(np.arctan2(behind, np.abs(dw[:, None] - dw[pivot][:, None, :])))
+    smallest = np.where(parcr, a, np.inf).min(axis=(0, 1))
     rotation = np.where(sense == 0, 0.0, np.where(np.isinf(smallest), NO_AFTER_ROTATION_CONTACT_DEG, smallest))
     out.rotation_direction[rows] = sense
 
     # Scoring, sec. 3.3 and eq. (3.21).
-    features = np.stack([translation_ratio, rotation, slip_angle, force_offset], axis=1)
+    features = np.empty((len(rows), 4))
+    features[:, 0], features[:, 1], features[:, 2], features[:, 3] = translation_ratio, rotation, slip_angle, force_offset
     scores = feature_scores(features, out.finger_width_px, params)
     out.features[rows] = features
     out.feature_scores[rows] = scores

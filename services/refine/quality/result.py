@@ -26,7 +26,8 @@ class QualityBatch:
     score: np.ndarray
     """(N,) float64 in [0, 1], eq. (3.21); 0 where ``collision`` or ``missing``."""
     collision: np.ndarray
-    """(N,) bool, I_c: an end point of a grasp line lies on the object (sec. 3.2.1)."""
+    """(N,) bool, I_c: an object pixel lies under a finger: at a grasp line's end (sec. 3.2.1) or
+    within the finger's thickness beyond it (``finger_thickness_px``, swept along each line)."""
     missing: np.ndarray
     """(N,) bool, I_m: a side has no grasp point on any line (and no collision) (sec. 3.2.1)."""
     features: np.ndarray
@@ -37,7 +38,8 @@ class QualityBatch:
     grasp_distance_px: np.ndarray
     """(N, 2, n) float64, the GRPV of eq. (3.4): {G} x of each line's outermost grasp point."""
     grasp_point_px: np.ndarray
-    """(N, 2, n, 2) float64 image (x, y) of those grasp points (before rounding to a pixel)."""
+    """(N, 2, n, 2) float64 image (x, y) of those grasp points (the float32 points the search read,
+    before rounding to a pixel)."""
     contact: np.ndarray
     """(N, 2, n) bool: the grasp point is a primary or secondary contact (sec. 3.2.1)."""
     normal: np.ndarray
@@ -56,6 +58,8 @@ class QualityBatch:
     """r."""
     finger_width_px: float
     """w."""
+    finger_thickness_px: float = 0.0
+    """t: each finger's thickness along {G} x, swept for the collision indicator."""
 
     @property
     def n_lines(self) -> int:
@@ -66,25 +70,33 @@ class QualityBatch:
 
     @classmethod
     def allocate(
-        cls, poses: np.ndarray, line_offset_px: np.ndarray, open_width_px: float, finger_width_px: float
+        cls, poses: np.ndarray, line_offset_px: np.ndarray, open_width_px: float, finger_width_px: float,
+        finger_thickness_px: float = 0.0,
     ) -> "QualityBatch":
         """A batch for ``poses`` with every entry 'absent' (NaN / False / -1), to be filled in."""
         n_poses, n_lines = len(poses), len(line_offset_px)
+
+        def nans(*shape):  # np.empty + fill: np.full's Python layer costs more than the fill here
+            a = np.empty(shape)
+            a.fill(np.nan)
+            return a
+
         return cls(
             poses=poses,
             score=np.zeros(n_poses),
             collision=np.zeros(n_poses, bool),
             missing=np.zeros(n_poses, bool),
-            features=np.full((n_poses, 4), np.nan),
-            feature_scores=np.full((n_poses, 4), np.nan),
-            grasp_distance_px=np.full((n_poses, 2, n_lines), np.nan),
-            grasp_point_px=np.full((n_poses, 2, n_lines, 2), np.nan),
+            features=nans(n_poses, 4),
+            feature_scores=nans(n_poses, 4),
+            grasp_distance_px=nans(n_poses, 2, n_lines),
+            grasp_point_px=nans(n_poses, 2, n_lines, 2),
             contact=np.zeros((n_poses, 2, n_lines), bool),
-            normal=np.full((n_poses, 2, n_lines, 2), np.nan),
-            contact_angle_deg=np.full((n_poses, 2, n_lines), np.nan),
-            translation_px=np.full(n_poses, np.nan),
+            normal=nans(n_poses, 2, n_lines, 2),
+            contact_angle_deg=nans(n_poses, 2, n_lines),
+            translation_px=nans(n_poses),
             rotation_direction=np.zeros(n_poses, np.int8),
             line_offset_px=line_offset_px,
             open_width_px=open_width_px,
             finger_width_px=finger_width_px,
+            finger_thickness_px=finger_thickness_px,
         )
