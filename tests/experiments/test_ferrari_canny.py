@@ -19,7 +19,7 @@ def test_a_centred_grasp_across_a_bar_is_force_closure_and_off_centre_grasps_are
     poses = np.array([[149.5, 99.5, np.pi / 2],     # across the narrow side at the centre
                       [215.0, 99.5, np.pi / 2],     # across it, far along the bar: more torque arm
                       [149.5, 99.5, 0.0],           # along the bar: the fingers land on it
-                      [149.5, 10.0, np.pi / 2]])    # beside the bar: nothing between the fingers
+                      [20.0, 99.5, np.pi / 2]])     # beyond the bar's end: nothing between the fingers
     q = evaluate_batch(bar, poses, open_width_px=120, finger_width_px=20, n_lines=5)
     assert q.collision[2] and q.missing[3]
     eps = epsilon(q, bar)
