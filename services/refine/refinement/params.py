@@ -194,6 +194,13 @@ angled approach reaches farther along the table."""
 SUPPORT_FILL_SPACING_M = 0.003
 """[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""
 
+HIDDEN_SIDE_MIN_M = 0.01
+"""[choice] An object's side is filled in (``support.hidden_object_points``) where the cloud shows
+none of it over more than this height. The fused object cloud leaves out its lowest few millimetres
+(the vision service's support band is 4 mm, plus depth noise), where the filled-in table already
+stops a finger; an object right under both top-down view poses shows no side at all (issue 13,
+defect 8: a 6 cm cube came as its top face, 5-7 mm thick)."""
+
 
 # --- the thresholds an operator may tune (settings of the refine service) ---------------------------
 SKELETON_FIRST_CHUNKS = (8, 24)

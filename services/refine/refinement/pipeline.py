@@ -35,7 +35,7 @@ from .inputs import RefinementInputError, check_camera_mask, check_points, valid
 from .params import DEFAULT_PARAMS, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, RefinementParams
 from .result import RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
-from .support import below_support_m, hidden_support_points, object_support
+from .support import below_support_m, hidden_object_points, hidden_support_points, object_support
 
 W = RefinementWarning
 
@@ -78,10 +78,15 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
     with timed("support"):
         support = object_support(scene, obj)
         scene = np.concatenate([scene, hidden_support_points(scene, obj, support)])
+        # The cameras look down: what stands on the support is solid down to it (the detector's
+        # height map assumes the same). Without its unseen sides, an object right under the view
+        # poses is only its top face, and a finger is refined through its side (issue 13, defect 8).
+        sides = hidden_object_points(obj, support)
     with timed("validate"):
         T0 = inputs.T_base_grasp
         if T0 is None:
             T0 = _top_down(obj, mask, gripper)
+        obj = np.concatenate([obj, sides])
         warnings = [W.NON_FINITE_POINTS] if inputs.dropped_non_finite else []
         contact_centre = T0[:3, :3] @ (0.0, 0.0, gripper.contact_center_z_m) + T0[:3, 3]
         far = np.linalg.norm(obj - contact_centre, axis=1).min() > params.max_grasp_to_object_m

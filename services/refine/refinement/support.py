@@ -16,7 +16,7 @@ from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.core.support import UP_BASE, SupportPlane, fit_support_plane
 
-from .params import SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
+from .params import HIDDEN_SIDE_MIN_M, SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
 
 
 def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
@@ -55,3 +55,46 @@ def hidden_support_points(scene: np.ndarray, obj: np.ndarray, plane: SupportPlan
     n, d = plane.normal, plane.offset_m
     z = -(xy @ n[:2] + d) / n[2]                   # on the plane: n . p + d = 0
     return np.column_stack([xy, z])
+
+
+def hidden_object_points(obj: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
+    """(K, 3) points in B on the object's sides where the cameras, looking down, saw none (tabletop
+    assumption, as in the detector's height map: what stands on the support is solid from the
+    lowest point seen down to the support). On a grid of SUPPORT_FILL_SPACING_M cells over the
+    support, each cell holds the highest and the lowest object point seen in it; wherever a cell
+    is higher than a neighbour (or has none), the wall between them is filled in from the
+    neighbour's top up to the lowest point seen in or beside the cell, where that stretch is longer
+    than HIDDEN_SIDE_MIN_M. A side the cloud shows (its cells hold points down to the table) gets
+    nothing; a box seen only from above gets its four sides."""
+    if plane is None or len(obj) == 0:
+        return np.zeros((0, 3))
+    h = np.maximum(plane.height_m(obj), 0.0)
+    cell = SUPPORT_FILL_SPACING_M
+    ij = np.floor(obj[:, :2] / cell).astype(np.int64)
+    origin = ij.min(axis=0) - 2                     # free cells on every side: walls have neighbours
+    shape = tuple(ij.max(axis=0) - origin + 3)
+    index = tuple((ij - origin).T)
+    top = np.zeros(shape)
+    np.maximum.at(top, index, h)
+    low = np.full(shape, np.inf)
+    np.minimum.at(low, index, h)
+    top = ndimage.grey_closing(top, size=(3, 3))   # a cell the sparse cloud left empty is no hole
+    top[[0, -1], :] = top[:, [0, -1]] = 0.0         # the border ring stays free
+    # The lowest point seen in or beside a cell: a side sampled sparsely is still a side seen.
+    low = ndimage.minimum_filter(low, size=(3, 3), mode="constant", cval=np.inf)
+    low = np.minimum(low, top)                      # a cell seen empty: as if seen at its top only
+    i, j = np.nonzero(top > SUPPORT_DISTANCE_M)
+    n, d = plane.normal, plane.offset_m
+    out = []
+    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        bottom = top[i + di, j + dj]
+        drop = low[i, j] - bottom                   # the unseen stretch of the wall
+        wall = drop > HIDDEN_SIDE_MIN_M
+        n_pts = np.ceil(drop[wall] / cell).astype(np.int64)
+        k = np.arange(n_pts.sum()) - np.repeat(np.cumsum(n_pts) - n_pts, n_pts)   # 0..n-1 per wall cell
+        height = np.repeat(bottom[wall], n_pts) + k * np.repeat(drop[wall] / n_pts, n_pts)
+        xy = (np.column_stack([i[wall], j[wall]]) + origin + 0.5 + 0.5 * np.array([di, dj])) * cell
+        xy = np.repeat(xy, n_pts, axis=0)
+        z_support = -(xy @ n[:2] + d) / n[2]        # the support under the wall point
+        out.append(np.column_stack([xy, z_support + height / n[2]]))
+    return np.concatenate(out)
