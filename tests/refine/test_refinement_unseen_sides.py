@@ -8,6 +8,7 @@ nothing. The sides the camera cannot see are filled in now (refinement/support.p
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from services.core.gripper import GRIPPER
 from services.refine.refinement import refine_grasp, synthetic
@@ -19,12 +20,14 @@ CENTRE_XY = (0.5, 0.0)
 SWEEP_M = 0.1  # the arm's pre-grasp distance: the boxes are swept along the approach from there
 
 
-def top_face_only(seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(object cloud, scene cloud, the true cube's surface) of a cube seen from straight above."""
+def top_face_only(seed: int = 0, seen_below_top_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(object cloud, scene cloud, the true cube's surface) of a cube seen from above: its top face
+    and the top ``seen_below_top_m`` of its sides."""
     rng = np.random.default_rng(seed)
     T_cube = synthetic.pose((*CENTRE_XY, CUBE_M / 2))
     surface = synthetic.box((CUBE_M,) * 3, T_cube, rng, noise_m=0.0)
-    top = surface[surface[:, 2] > CUBE_M - 1e-6] + rng.normal(0.0, synthetic.NOISE_M, (1, 3))
+    seen = surface[:, 2] > CUBE_M - seen_below_top_m - 1e-6
+    top = surface[seen] + rng.normal(0.0, synthetic.NOISE_M, (int(seen.sum()), 3))
     scene = np.concatenate([synthetic.table(rng, CENTRE_XY, hidden_by=[surface]), top])
     return top, scene, surface
 
@@ -50,8 +53,10 @@ def test_the_unseen_sides_of_a_box_seen_from_above_are_filled_in_down_to_the_sup
     assert not inside.any()                                                     # walls only, no interior
 
 
-def test_a_side_grasp_of_a_box_seen_only_from_above_does_not_go_through_its_unseen_side():
-    top, scene, surface = top_face_only()
+@pytest.mark.parametrize("seen_below_top_m", [0.0, 0.01])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_side_grasp_of_a_box_seen_only_from_above_does_not_go_through_its_unseen_side(seed, seen_below_top_m):
+    top, scene, surface = top_face_only(seed, seen_below_top_m)
     result = refine_grasp(detected_side_grasp(), top, scene, approach_sweep_m=SWEEP_M)
     T = result.T_base_refined
     # The fingers close across the cube, not across the seen slab (top and the table beneath it).

@@ -194,6 +194,9 @@ angled approach reaches farther along the table."""
 SUPPORT_FILL_SPACING_M = 0.003
 """[choice] Grid spacing of the filled-in support points: the fused cloud's point spacing (2 to 3 mm)."""
 
+HIDDEN_SIDE_CELL_M = 0.003
+"""[choice] Grid cell of the object's filled-in sides: the fused cloud's point spacing (2 to 3 mm)."""
+
 HIDDEN_SIDE_MIN_M = 0.01
 """[choice] An object's side is filled in (``support.hidden_object_points``) where the cloud shows
 none of it over more than this height. The fused object cloud leaves out its lowest few millimetres

@@ -16,7 +16,7 @@ from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
 from services.core.support import UP_BASE, SupportPlane, fit_support_plane
 
-from .params import HIDDEN_SIDE_MIN_M, SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
+from .params import HIDDEN_SIDE_CELL_M, HIDDEN_SIDE_MIN_M, SUPPORT_DISTANCE_M, SUPPORT_FILL_MARGIN_M, SUPPORT_FILL_SPACING_M
 
 
 def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
@@ -60,16 +60,16 @@ def hidden_support_points(scene: np.ndarray, obj: np.ndarray, plane: SupportPlan
 def hidden_object_points(obj: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
     """(K, 3) points in B on the object's sides where the cameras, looking down, saw none (tabletop
     assumption, as in the detector's height map: what stands on the support is solid from the
-    lowest point seen down to the support). On a grid of SUPPORT_FILL_SPACING_M cells over the
-    support, each cell holds the highest and the lowest object point seen in it; wherever a cell
-    is higher than a neighbour (or has none), the wall between them is filled in from the
-    neighbour's top up to the lowest point seen in or beside the cell, where that stretch is longer
-    than HIDDEN_SIDE_MIN_M. A side the cloud shows (its cells hold points down to the table) gets
-    nothing; a box seen only from above gets its four sides."""
+    lowest point seen down to the support). On a grid of HIDDEN_SIDE_CELL_M cells over the support,
+    each cell holds the highest and the lowest object point seen in it; wherever a cell is higher
+    than a neighbour (or has none), the wall between them is filled in from the neighbour's top up
+    to the lowest point seen in or beside the cell, where that stretch is longer than
+    HIDDEN_SIDE_MIN_M. A side the cloud shows (points down to the table) gets nothing; a box seen
+    only from above gets its four sides."""
     if plane is None or len(obj) == 0:
         return np.zeros((0, 3))
     h = np.maximum(plane.height_m(obj), 0.0)
-    cell = SUPPORT_FILL_SPACING_M
+    cell = HIDDEN_SIDE_CELL_M
     ij = np.floor(obj[:, :2] / cell).astype(np.int64)
     origin = ij.min(axis=0) - 2                     # free cells on every side: walls have neighbours
     shape = tuple(ij.max(axis=0) - origin + 3)
