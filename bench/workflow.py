@@ -15,6 +15,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
+from typing import Iterator
 
 import numpy as np
 import zenoh
@@ -22,6 +24,7 @@ import zenoh
 from bench.common import row, write_results
 from schemas import keys
 from schemas.driver import ArmState
+from schemas.errors import RemoteError
 from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskReply, TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
@@ -44,6 +47,8 @@ SCENES = [(["box_small", "mug"], 4), (["box_long", "can"], 5), (["bottle_small",
 #: task names object 1 without a pixel.
 KNOWN_SCENES = [(["box_long", "mug"], 3), (["box_cube", "can"], 12)]
 PLANNING_STAGES = ("detect", "segment", "prepare", "fuse", "refine")
+#: Tries of the set-up's move to view pose 0 before a pick (the arm's state stream may pause on 2 busy cores).
+SETUP_TRIES = 3
 
 
 def main() -> None:
@@ -53,25 +58,12 @@ def main() -> None:
         spec = scene_specs(seed, objects)[0]
         model = model_from_mesh(mesh_of_spec(spec))
         db.add(f"{spec.name}_{seed}", model, grasps=axis_grasps(model))
-    env = {**os.environ, DB_ENV: database.name}
-    processes = demo_processes()
-    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
-        endpoint = locators(router)[0]
-        procs = [subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", "log_level=warning"],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
-                 for module, _ in processes.values()]
-        try:
-            with zenoh.open(client_of(endpoint)) as session:
-                watch = ServiceWatch(session, keys.DEFAULT_ROBOT)
-                missing = watch.wait_for({s for _, names in processes.values() for s in names}, 60)
-                watch.close()
-                if missing:
-                    raise SystemExit(f"not alive: {missing}")
-                replies = [pick(session, objects, seed) for objects, seed in SCENES]
-                known = [pick(session, objects, seed, name=f"{objects[0]}_{seed}") for objects, seed in KNOWN_SCENES]
-        finally:
-            stop_processes(procs)
-            database.cleanup()
+    try:
+        with running_services({**os.environ, DB_ENV: database.name}) as session:
+            replies = [pick(session, objects, seed) for objects, seed in SCENES]
+            known = [pick(session, objects, seed, name=f"{objects[0]}_{seed}") for objects, seed in KNOWN_SCENES]
+    finally:
+        database.cleanup()
     rows = []
     per_stage: dict[str, list[float]] = {}
     for reply, total in replies:
@@ -99,6 +91,27 @@ def main() -> None:
     write_results("workflow", rows, notes="every service its own process, one router, loopback; 2 cores shared")
 
 
+@contextmanager
+def running_services(env: dict[str, str] | None = None) -> Iterator[zenoh.Session]:
+    """A router here and every process of deploy/system.toml, all alive; a client session to them."""
+    processes = demo_processes()
+    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
+        endpoint = locators(router)[0]
+        procs = [subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", "log_level=warning"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+                 for module, _ in processes.values()]
+        try:
+            with zenoh.open(client_of(endpoint)) as session:
+                watch = ServiceWatch(session, keys.DEFAULT_ROBOT)
+                missing = watch.wait_for({s for _, names in processes.values() for s in names}, 60)
+                watch.close()
+                if missing:
+                    raise SystemExit(f"not alive: {missing}")
+                yield session
+        finally:
+            stop_processes(procs)
+
+
 def refined_after_scan_s(reply: TaskReply) -> float:
     """Wall time from the end of the scan to the end of refinement (detect and segment run during the scan)."""
     at = {s.stage: s for s in reply.stages}
@@ -113,10 +126,17 @@ def miss(scene: tuple[list[str], int], result: tuple[TaskReply, float]) -> str:
     return "" if reply.success else f"{scene[0][0]} (seed {scene[1]}, path {reply.path}): {reply.message}"
 
 
-def pick(session: zenoh.Session, objects: list[str], seed: int, name: str | None = None) -> tuple[TaskReply, float]:
+def pick(session: zenoh.Session, objects: list[str], seed: int, name: str | None = None,
+         placement: str = "random") -> tuple[TaskReply, float]:
     robot = keys.DEFAULT_ROBOT
-    call(session, keys.SIM_RESET.key(robot), SimReset(seed=seed, objects=objects), SimScene, 60)
-    call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
+    call(session, keys.SIM_RESET.key(robot), SimReset(seed=seed, objects=objects, placement=placement), SimScene, 60)
+    for attempt in range(SETUP_TRIES):
+        try:   # the scene's set-up, not the task: on busy cores a fresh sim's state stream can pause
+            call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
+            break
+        except RemoteError as exc:
+            if exc.code != "unavailable" or attempt == SETUP_TRIES - 1:
+                raise
     truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
     rows, cols = np.nonzero(truth.instance_ids == 1)
     start = time.monotonic()
