@@ -131,11 +131,11 @@ def pick(session: zenoh.Session, objects: list[str], seed: int, name: str | None
     robot = keys.DEFAULT_ROBOT
     call(session, keys.SIM_RESET.key(robot), SimReset(seed=seed, objects=objects, placement=placement), SimScene, 60)
     for attempt in range(SETUP_TRIES):
-        try:   # the scene's set-up, not the task: on busy cores a fresh sim's state stream can pause
+        try:   # the scene's set-up, not the task: on busy cores the sim's state stream can pause
             call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
             break
         except RemoteError as exc:
-            if exc.code != "unavailable" or attempt == SETUP_TRIES - 1:
+            if exc.code not in ("unavailable", "timeout") or attempt == SETUP_TRIES - 1:
                 raise
     truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
     rows, cols = np.nonzero(truth.instance_ids == 1)

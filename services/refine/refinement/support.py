@@ -6,6 +6,10 @@ its shadow, exactly where an angled or rolled finger goes down. The depth limits
 into the table. The support plane is fitted to the scene (RANSAC, facing up in B), and wherever a
 grid cell within SUPPORT_FILL_MARGIN_M of the object's footprint has no observed support point in
 it or its 8 neighbours, a point is added on the plane. No plane, or an object not standing above it: nothing is added.
+
+The object's own sides the cameras did not see are filled in the same way (``hidden_object_points``):
+an object right under the view poses is seen as its top face alone, and a finger refined through its
+unseen side pushes it away (issue 13, defect 8).
 """
 from __future__ import annotations
 
