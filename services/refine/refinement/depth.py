@@ -35,7 +35,7 @@ from services.core.gripper import GRIPPER, Box, Gripper2F85
 from services.core.support import SupportPlane
 
 from .geometry import to_frame, translation
-from .params import DEFAULT_PARAMS, RefinementParams
+from .params import DEFAULT_PARAMS, SUPPORT_BACKOFF_MAX_M, RefinementParams
 from .support import depth_to_support_m
 
 
@@ -114,7 +114,7 @@ def refine_depth(T_base_grasp: np.ndarray, object_points_base: np.ndarray, scene
     dz_desired = dz_min + depth  # (6.23)
     dz_max1 = oz_min + g_pz - params.depth_clearance_m  # (6.28)
     dz_max2 = oz_min23 - g_fz - params.depth_clearance_m  # (6.29)
-    dz_max_s = depth_to_support_m(T, support, params.support_clearance_m, gripper)
+    dz_max_s = max(depth_to_support_m(T, support, params.support_clearance_m, gripper), -SUPPORT_BACKOFF_MAX_M)
     dz = min(dz_desired, min(dz_max1, dz_max2, dz_max_s))  # (6.24), (6.21)
     return DepthResult(T @ translation(z_m=dz), dz, oz_min, oz_min23, dz_min, dz_desired, dz_max1, dz_max2,  # (6.30)
                        dz_max_s, depth, width)

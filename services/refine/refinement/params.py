@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from services.core.arm import PREGRASP_DISTANCE_M
 from services.refine.quality import DEFAULT_QUALITY, QualityParams
 
 # --- 6.1 grasp direction refinement ---------------------------------------------------------------
@@ -189,6 +190,23 @@ this band of the fitted plane is the support itself: the plane, fitted to thousa
 (open3d refits it to its inliers, so its height is good to a fraction of a millimetre), stands for
 them in every depth limit and collision test, and the highest noisy one no longer does (issue 13,
 defect 4). The price: a neighbour thinner than this band beside the fingertips counts as table."""
+
+HIDDEN_SIDE_CELL_M = 0.003
+"""[choice] Grid cell of the object's filled-in sides: the fused cloud's point spacing (2 to 3 mm)."""
+
+HIDDEN_SIDE_MIN_M = 0.01
+"""[choice] An object's side is filled in (``support.hidden_object_points``) where the cloud shows
+none of it over more than this height. The fused object cloud leaves out its lowest few millimetres
+(the vision service's support band is 4 mm, plus depth noise), where the filled-in table already
+stops a finger; an object right under both top-down view poses shows no side at all (issue 13,
+defect 8: a 6 cm cube came as its top face, 5-7 mm thick)."""
+
+SUPPORT_BACKOFF_MAX_M = PREGRASP_DISTANCE_M
+"""[choice] The depth refinement backs a pose out along its approach at most this far to keep the
+gripper above the support: the arm's pre-grasp distance (services/core/arm.py). A nearly level approach
+whose boxes already reach below the table would otherwise be backed out metres (dz = -2.76 m seen,
+a refined grasp 4 m from the object); such a pose stays in collision and the pipeline backs off to an
+earlier stage that is clear."""
 
 
 # --- the thresholds an operator may tune (settings of the refine service) ---------------------------
