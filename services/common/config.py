@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from schemas.codec import DEFAULT_MAX_PAYLOAD_BYTES
 from schemas.keys import DEFAULT_ROBOT, check_chunk
+from services.common.security import OPERATOR, Credentials
 from services.common.shm import ShmSettings
 
 #: Where a service looks for its router when no Zenoh flag says otherwise.
@@ -77,6 +78,12 @@ def add_zenoh_flags(parser: argparse.ArgumentParser) -> None:
                        help="one zenoh config insert, e.g. 'transport/shared_memory/enabled:true' (repeatable)")
     group.add_argument("--no-multicast-scouting", action="store_true",
                        help="disable multicast scouting (it is already off when connecting to a router)")
+    group.add_argument("--tls", type=Path, default=None, metavar="PKI_DIR",
+                       help="mutual TLS with the certificates of deploy/make-certs.sh in PKI_DIR (endpoints tls/...); "
+                            "without it the links are plain TCP: development only")
+    group.add_argument("--principal", default=None, metavar="NAME",
+                       help="whose certificate to present with --tls (the process's name in deploy/system.toml, "
+                            "operator or viewer; default: operator for the CLI, the service's own name for a service)")
 
 
 def add_settings_flags(parser: argparse.ArgumentParser) -> None:
@@ -91,11 +98,13 @@ def add_settings_flags(parser: argparse.ArgumentParser) -> None:
                        help="print the effective settings as JSON and exit (0: valid, 2: a bad value)")
 
 
-def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait_for_router: bool = False) -> zenoh.Config:
+def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait_for_router: bool = False,
+                 default_principal: str = OPERATOR) -> zenoh.Config:
     """A Zenoh config from the flags. Without flags: a client of the local router.
 
     ``wait_for_router``: opening the session blocks until a router answers, instead of failing at
     once. Services use it, so that a machine's services may start before its router does.
+    ``--tls DIR`` presents ``--principal``'s certificate (else ``default_principal``'s).
     """
     try:
         conf = zenoh.Config.from_file(str(args.config)) if args.config else zenoh.Config()
@@ -126,6 +135,11 @@ def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait
             conf.insert_json5(path, value)
         except Exception as exc:
             raise ConfigError(f"bad zenoh setting {path} = {value}: {exc}") from None
+    if getattr(args, "tls", None):
+        try:
+            Credentials(args.tls, args.principal or default_principal).apply(conf, listen=mode == "router")
+        except FileNotFoundError as exc:
+            raise ConfigError(str(exc)) from None
     return conf
 
 
@@ -203,12 +217,15 @@ def _assign(data: dict[str, Any], path: list[str], value: Any) -> None:
     data[path[-1]] = value
 
 
-def client_of(endpoint: str) -> zenoh.Config:
-    """The Zenoh config of a client of the router at ``endpoint`` (what tests and tools use)."""
+def client_of(endpoint: str, credentials: Credentials | None = None) -> zenoh.Config:
+    """The Zenoh config of a client of the router at ``endpoint`` (what tests and tools use);
+    with ``credentials``, over mutual TLS as that principal."""
     conf = zenoh.Config()
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if credentials is not None:
+        credentials.apply(conf)
     return conf
 
 

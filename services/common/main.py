@@ -9,9 +9,15 @@ import zenoh
 
 from services.common.config import (ConfigError, ServiceConfig, add_settings_flags, add_zenoh_flags, load_settings,
                                     settings_json, zenoh_config)
+from services.common.security import warn_if_plain
 from services.common.service import Service, setup_logging
 
 C = TypeVar("C", bound=ServiceConfig)
+
+
+def _service_name(prog: str) -> str:
+    """``python -m services.sim serve`` -> ``sim``: the principal a service presents by default."""
+    return next((w.split(".")[1] for w in prog.split() if w.startswith("services.")), prog)
 
 
 def settings_from_args(prog: str, args: argparse.Namespace, config_type: type[C]) -> tuple[C, zenoh.Config]:
@@ -20,7 +26,7 @@ def settings_from_args(prog: str, args: argparse.Namespace, config_type: type[C]
     prints the settings and ends it with 0 there."""
     try:
         config = load_settings(config_type, args.settings, args.overrides)
-        zconf = zenoh_config(args, wait_for_router=True)
+        zconf = zenoh_config(args, wait_for_router=True, default_principal=_service_name(prog))
     except ConfigError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -28,6 +34,7 @@ def settings_from_args(prog: str, args: argparse.Namespace, config_type: type[C]
         print(settings_json(config))
         raise SystemExit(0)
     setup_logging(config.log_level)
+    warn_if_plain(zconf, prog)
     return config, zconf
 
 

@@ -68,6 +68,10 @@ class Publisher(Generic[Msg]):
             self._publisher = None
 
 
+#: How long a starting service looks for another holder of its token (the router answers at once).
+TOKEN_CHECK_TIMEOUT_S = 1.0
+
+
 class Service:
     """One service process. Register handlers, then ``run()`` (or ``start()`` / ``close()``)."""
 
@@ -145,7 +149,13 @@ class Service:
         for callback in self._after_start:
             callback(self)
         # The token comes last: "alive" means every query of the service is being served.
-        self._declared.append(self._session.liveliness().declare_token(keys.alive_key(self.config.robot, self.name)))
+        token = keys.alive_key(self.config.robot, self.name)
+        if any(r.ok is not None for r in self._session.liveliness().get(token, timeout=TOKEN_CHECK_TIMEOUT_S)):
+            # Zenoh merges equal tokens: while a second holder lives, the first one's death goes unseen.
+            # The routers' ACL refuses other principals; a second process of this principal is logged.
+            self.log.error("%s: the token %s is already held by another process: its death will be masked "
+                           "while this one lives; stop one of them", self.name, token)
+        self._declared.append(self._session.liveliness().declare_token(token))
         self.log.info("%s %s up: robot %s, %d queries, %d publications", self.name, self.version,
                       self.config.robot, len(self._handlers), len(self._publishers))
         return self

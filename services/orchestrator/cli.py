@@ -36,7 +36,8 @@ from schemas.errors import CallTimeout, DecodeError, RemoteError, Unavailable
 from schemas.orchestrator import TaskRequest
 from services.common.client import call
 from services.common.config import ConfigError, add_zenoh_flags, pixel_arg, zenoh_config
-from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router
+from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router, router_config
+from services.common.security import Credentials, access_control, plain_endpoints
 from services.orchestrator.live import live_services
 
 EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
@@ -53,6 +54,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--config", type=Path, default=DEFAULT_ROUTER_CONFIG, help="router JSON5 config")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT", help="replaces the config's endpoints")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT", help="another router to join")
+    p.add_argument("--tls", type=Path, default=None, metavar="PKI_DIR",
+                   help="mutual TLS with --principal's certificate from PKI_DIR (deploy/make-certs.sh)")
+    p.add_argument("--principal", default=None, metavar="NAME", help="the router's principal, e.g. router-gpu-box")
+    p.add_argument("--acl", type=Path, default=None, metavar="SYSTEM_TOML",
+                   help="enforce the access control derived from this system description (needs --tls)")
 
     p = sub.add_parser("services", help="list live services with their machine, version and uptime")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
@@ -146,12 +152,29 @@ def run_router(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        session = open_router(args.config, args.listen or None, args.connect or None)
+        credentials = acl = None
+        if args.tls:
+            if not args.principal:
+                raise ConfigError("--tls needs --principal (the router's certificate, e.g. router-gpu-box)")
+            credentials = Credentials(args.tls, args.principal)
+        if args.acl:
+            from services.orchestrator.system import load_system
+            if credentials is None:
+                raise ConfigError("--acl matches certificate common names: give --tls and --principal too")
+            described = load_system(args.acl)
+            acl = access_control(described.services, described.machines)
+        session = open_router(args.config, args.listen or None, args.connect or None, credentials, acl)
     except Exception as exc:  # zenoh reports a bad file or a busy port with its own error type
         print(f"hitl router: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     with session:
-        print(f"router {session.zid()} listening on {', '.join(locators(session))}", flush=True)
+        plain = plain_endpoints(router_config(args.config, args.listen or None, args.connect or None))
+        if plain or acl is None:
+            print(f"hitl router: WARNING: PLAIN MODE (development only): "
+                  f"{'plain links on ' + ', '.join(plain) if plain else 'no access control'}; "
+                  "anyone who reaches this router may command the arm", file=sys.stderr, flush=True)
+        print(f"router {session.zid()} listening on {', '.join(locators(session))}"
+              f"{'' if acl is None else f' (mTLS as {args.principal}, access control on)'}", flush=True)
         stop.wait()
     return EXIT_OK
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from schemas.keys import check_chunk
+from services.common.security import router_principal
 
 DEPLOY_DIR = Path(__file__).resolve().parents[2] / "deploy"
 SYSTEM_FILE = DEPLOY_DIR / "system.toml"
@@ -51,7 +52,10 @@ class ServiceEntry(_Entry):
     holds: tuple[str, ...]
     """Service names the process serves (its liveliness tokens)."""
     needs: tuple[str, ...] = ()
-    """Services it calls."""
+    """Services that must be alive for it to do its job."""
+    calls: tuple[str, ...] = ()
+    """Query keys it may send, relative to ``hitl/<robot>/`` (``motion/execute``, ``camera/*/capture``):
+    the routers' ACL allows it these and every service's health, nothing else (services/common/security.py)."""
     settings: tuple[str, ...] = Field(min_length=1)
     """Its settings files, relative to deploy/, in the order they are read (a later one's values win):
     the robot's own (``arm.toml``, for every service that checks arm poses) before the service's."""
@@ -81,6 +85,9 @@ class System(_Entry):
                     raise ValueError(f"services.{name}.holds: {service!r} is held by {held[service]!r} too")
                 held[service] = name
         for name, entry in self.services.items():
+            unknown = sorted(c for c in entry.calls if c.split("/")[0] not in held)
+            if unknown:
+                raise ValueError(f"services.{name}.calls: nothing holds {', '.join(unknown)}")
             missing = sorted(set(entry.needs) - set(held))
             if missing:
                 raise ValueError(f"services.{name}.needs: nothing holds {', '.join(missing)}")
@@ -128,6 +135,8 @@ def render_supervisord(system: System, machine: str) -> str:
     m = system.machines[machine]
     router = [f"%(ENV_HITL_BIN)s/hitl router --config %(ENV_HITL_REPO)s/deploy/{m.router_config}"]
     router += [f"--listen {_env(e)}" for e in m.listen] + [f"--connect {_env(e)}" for e in m.connect]
+    # Mutual TLS and the ACL derived from this file (services/common/security.py), on by default.
+    router += [f"--tls %(ENV_HITL_PKI)s --principal {router_principal(machine)} --acl %(ENV_HITL_REPO)s/deploy/system.toml"]
     out = [f"; {m.description}.",
            "; GENERATED from deploy/system.toml by `make supervisord`: edit that file, not this one.",
            "; Started by deploy/supervise.sh, which sets the HITL_* variables (machine.env, paths of this checkout).",
@@ -155,7 +164,7 @@ command={' '.join(router)}
     for name, entry in system.on(machine).items():
         command = (f"%(ENV_HITL_BIN)s/python -m {' '.join([entry.module, *entry.args])} --connect %(ENV_HITL_ROUTER)s "
                    + "".join(f"--settings %(ENV_HITL_REPO)s/deploy/{f} " for f in entry.settings)
-                   + "--set robot=%(ENV_HITL_ROBOT)s")
+                   + f"--set robot=%(ENV_HITL_ROBOT)s --tls %(ENV_HITL_PKI)s --principal {name}")
         out.append(f"; {name}: {entry.description}\n[program:{name}]\ncommand={command}\n"
                    + _PROGRAM_TAIL.format(priority=20, name=name))
     return "\n".join(out)

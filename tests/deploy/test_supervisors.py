@@ -15,6 +15,7 @@ from schemas.errors import CallTimeout, Unavailable
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import client_of
+from services.common.security import Credentials
 from services.orchestrator.system import load_system
 from tests.conftest import REPO, free_port, wait_for_token
 
@@ -55,7 +56,7 @@ def health_soon(session, name: str, timeout_s: float = 10.0) -> Health:
 def env(tmp_path):
     gpu, wheelchair = free_port(), free_port()
     return {**os.environ, "HITL_GPU_BOX_PORT": str(gpu), "HITL_WHEELCHAIR_PORT": str(wheelchair),
-            "HITL_RUN_ROOT": str(tmp_path / "run")}
+            "HITL_RUN_ROOT": str(tmp_path / "run"), "HITL_PKI": str(tmp_path / "pki")}
 
 
 def test_up_restart_down(env, tmp_path):
@@ -69,8 +70,10 @@ def test_up_restart_down(env, tmp_path):
         assert set(pids["wheelchair"]) == {"router", *PROGRAMS["wheelchair"]}
         supervisors = [int((tmp_path / "run" / m / "supervisord.pid").read_text()) for m in ("gpu-box", "wheelchair")]
 
-        # Seen from the wheelchair router, the GPU box's services are there too: the routers are linked.
-        with zenoh.open(client_of(f"tcp/127.0.0.1:{env['HITL_WHEELCHAIR_PORT']}")) as session:
+        # Seen from the wheelchair router, the GPU box's services are there too: the routers are linked
+        # (over mutual TLS: the operator's certificate, made by supervise.sh on the first `up`).
+        operator = Credentials(tmp_path / "pki", "operator")
+        with zenoh.open(client_of(f"tls/localhost:{env['HITL_WHEELCHAIR_PORT']}", operator)) as session:
             for name in GPU_BOX_SERVICES + WHEELCHAIR_SERVICES:
                 wait_for_token(session, keys.alive_key("demo", name), present=True, timeout_s=30)
 
