@@ -3,7 +3,10 @@
 #   make demo      set up, then the main job on one machine
 #   make schemas   export JSON Schema of every message to schemas/json/
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
-#   make up/down   both machines' supervisors on this one (loopback, two routers)
+#   make up/down   both machines' supervisors on this one (loopback, two routers, mTLS + ACL)
+#   make certs     the CA and one certificate per principal in deploy/pki/ (idempotent)
+#   make test-twohost  (root) the two-host deploy in network namespaces, the issue's attacks
+#                  replayed: bench/results/twohost.json
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
 #   make eval      the dissertation's chapter-8 experiments in the sim: experiments/results/report.md
 #   make train     generate training and held-back scenes (run/), train the learned segmenter,
@@ -15,7 +18,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean train eval
+.PHONY: setup test demo schemas supervisord bench up down clean train eval certs test-twohost
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -75,6 +78,13 @@ train: setup $(TRAIN_DATA)/manifest.json $(HELDBACK_DATA)/manifest.json
 up: setup
 	bash deploy/supervise.sh gpu-box up --loopback
 	bash deploy/supervise.sh wheelchair up --loopback
+
+certs:
+	bash deploy/make-certs.sh
+
+# Needs root (ip netns); about 2 minutes. Not part of `make test`.
+test-twohost: setup
+	PYTHONPATH=$(CURDIR) nice $(PY) deploy/twohost.py
 
 down:
 	bash deploy/supervise.sh wheelchair down

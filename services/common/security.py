@@ -13,8 +13,9 @@ common name, with everything not allowed denied:
   held services' topics (``sim`` alone publishes ``arm/state`` and camera frames);
 * it may query only what it ``calls`` in system.toml (motion: ``arm/command``; the orchestrator:
   motion, vision, detect, refine, the camera) plus every service's ``health``;
-* the operator may query every service but the arm (only motion commands it), publish
-  ``motion/teleop`` and read the routers' admin space; nobody else reaches the admin space;
+* the operator may query every service but the arm (only motion commands it) and, of motion, only
+  ``view``, ``assist`` and ``stop`` (grasps are executed by the orchestrator after the operator's
+  confirm); it publishes ``motion/teleop`` and reads the routers' admin space; nobody else does;
 * the viewer may subscribe to the orchestrator's events and camera frames and query health;
 * the other router of the system is trusted with everything under ``hitl/`` (it enforces the
   same ACL on its own peers).
@@ -44,6 +45,11 @@ HEALTH = "*/health"
 #: Topics a process publishes although they live under another service's name: the operator's
 #: three inputs of sec. 7.2 go to motion.
 OPERATOR_PUBLISHES = (keys.MOTION_TELEOP,)
+#: Services the operator may not call at will: the arm (only motion commands it) and motion, of
+#: which it may use only what the CLI's snapshot and teleop need (grasps are executed by the
+#: orchestrator, after the operator's confirm).
+NOT_FOR_OPERATOR = (keys.ARM_COMMAND.service, keys.MOTION_EXECUTE.service)
+OPERATOR_MOTION = tuple(f"{q.service}/{q.name}" for q in (keys.MOTION_VIEW, keys.MOTION_ASSIST, keys.MOTION_STOP))
 #: What the viewer may read (relative to ``hitl/<robot>/``).
 VIEWER_READS = (f"{keys.ORCHESTRATOR_EVENTS.service}/{keys.ORCHESTRATOR_EVENTS.name}", "camera/*/rgbd")
 
@@ -102,7 +108,8 @@ def access_control(processes: Mapping[str, _Process], machines: Iterable[str]) -
         grant(name, own + [read, health, everything_out])
     services = sorted({h for p in processes.values() for h in p.holds})
     grant(OPERATOR, [
-        rule("operator-calls", ["query"], ["ingress"], _under(f"{s}/**" for s in services if s != keys.ARM_COMMAND.service)),
+        rule("operator-calls", ["query"], ["ingress"],
+             _under([*(f"{s}/**" for s in services if s not in NOT_FOR_OPERATOR), *OPERATOR_MOTION])),
         rule("operator-publish", ["put", "delete"], ["ingress"], _under(f"{t.service}/{t.name}" for t in OPERATOR_PUBLISHES)),
         rule("operator-admin", ["query", "reply"], ["ingress", "egress"], [ADMIN_SPACE]),
         read, health, everything_out])

@@ -93,8 +93,9 @@ def test_a_peer_without_our_certificate_is_refused(pki, secure_router, tmp_path)
 
 @pytest.mark.parametrize("key, server, allowed, refused", [
     (keys.ARM_COMMAND.key(ROBOT), "sim", "motion", ["orchestrator", "operator", "viewer", "detect", "vision"]),
-    (keys.MOTION_EXECUTE.key(ROBOT), "motion", "orchestrator", ["viewer", "detect", "refine", "sim"]),
+    (keys.MOTION_EXECUTE.key(ROBOT), "motion", "orchestrator", ["viewer", "detect", "refine", "sim", "operator"]),
     (keys.MOTION_VIEW.key(ROBOT), "motion", "orchestrator", ["viewer", "vision", "detect"]),
+    (keys.MOTION_STOP.key(ROBOT), "motion", "operator", ["viewer", "vision", "sim"]),
     (keys.camera_capture().key(ROBOT), "sim", "vision", ["viewer", "detect", "refine"]),
 ])
 def test_only_the_right_principal_may_call(connect, key, server, allowed, refused):
