@@ -76,6 +76,8 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | No
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
         print(f"router listening on {endpoint}; logs in {LOG_DIR}", flush=True)
+        print("PLAIN MODE (development only): plain TCP on loopback, no certificates, no access control; "
+              "the deployed system uses mTLS and ACLs (deploy/README.md)", flush=True)
         # Every process is started before any is waited for, so their start-ups overlap.
         procs: dict[str, subprocess.Popen] = {}
         try:

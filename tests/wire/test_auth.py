@@ -17,7 +17,6 @@ import pytest
 import zenoh
 
 from schemas import keys
-from schemas.service import HealthRequest
 from services.common.config import ServiceConfig, client_of
 from services.common.router import locators, open_router
 from services.common.security import Credentials, access_control, warn_if_plain
