@@ -183,6 +183,28 @@ def test_a_second_holder_of_a_token_is_detected(pki, secure_router, caplog):
         first.close()
 
 
+def test_a_second_holder_is_reported_where_tokens_are_listed(pki, secure_router, connect):
+    """``hitl services`` (live_services) as the operator reads the holders from the admin space."""
+    from services.orchestrator.live import live_services
+    endpoint = secure_router[0]
+    first = Service("refine", ServiceConfig(), client_of(endpoint, Credentials(pki, "refine"))).start()
+    second = None
+    try:
+        operator = connect("operator")
+        wait_for_token(operator, keys.alive_key(ROBOT, "refine"), present=True, timeout_s=10)
+        assert [r for r in live_services(operator, ROBOT) if r["service"] == "refine"][0].get("holders") is None
+        second = Service("refine", ServiceConfig(), client_of(endpoint, Credentials(pki, "refine"))).start()
+        deadline = time.monotonic() + 10
+        while "holders" not in (row := [r for r in live_services(operator, ROBOT) if r["service"] == "refine"][0]) \
+                and time.monotonic() < deadline:  # the second token is on its way to the router
+            time.sleep(0.05)
+        assert row["holders"] == 2 and "held by 2 sessions" in row["status"]
+    finally:
+        first.close()
+        if second is not None:
+            second.close()
+
+
 def test_the_viewer_reads_events_images_and_health_and_nothing_else(connect):
     viewer, orchestrator, driver = connect("viewer"), connect("orchestrator"), connect("sim")
     health_key = keys.health("motion").key(ROBOT)
