@@ -23,6 +23,11 @@ WIRE_DTYPES = (
 )
 
 
+#: Largest magnitude of a value in a finite float array [choice]: metres, pixels, scores of this
+#: robot are far below it, and its square stays finite even in float32.
+MAX_ABS_VALUE = 1e9
+
+
 @dataclass(frozen=True)
 class ArraySpec:
     """What one array field accepts: exact dtype, shape with free axes (None), finiteness."""
@@ -76,10 +81,12 @@ class ArraySpec:
             if array.ndim != len(self.shape) or any(w is not None and w != g for w, g in zip(self.shape, array.shape)):
                 raise PydanticCustomError("array_shape", "expected {want}, got shape {got}",
                                           {"want": self.describe(), "got": list(array.shape)})
-        if self.finite and array.dtype.kind == "f" and array.size and not np.isfinite(array).all():
-            bad = int(np.count_nonzero(~np.isfinite(array)))
-            raise PydanticCustomError("array_finite", "{bad} non-finite value(s) (NaN or inf) where finite numbers are required",
-                                      {"bad": bad})
+        # One pass for both: NaN fails the comparison, and so does inf or a huge value (1e38 m squared
+        # overflows float32 downstream and ends in an `internal` error instead of a bad_request).
+        if self.finite and array.dtype.kind == "f" and array.size and not (np.abs(array) <= MAX_ABS_VALUE).all():
+            bad = int(np.count_nonzero(~(np.abs(array) <= MAX_ABS_VALUE)))
+            raise PydanticCustomError("array_finite", "{bad} non-finite value(s) (NaN, inf, or beyond +-{limit:g}) "
+                                      "where finite numbers are required", {"bad": bad, "limit": MAX_ABS_VALUE})
         return array
 
     # -- pydantic hooks ---------------------------------------------------------------------
@@ -103,7 +110,7 @@ class ArraySpec:
         return {
             "type": "object",
             "description": f"numpy {self.describe()}; data = little-endian C-order bytes (msgpack bin)"
-                           + ("; all values finite" if self.finite and self.dtype.startswith("float") else ""),
+                           + (f"; all values finite, |x| <= {MAX_ABS_VALUE:g}" if self.finite and self.dtype.startswith("float") else ""),
             "required": ["dtype", "shape", "data"],
             "additionalProperties": False,
             "properties": {

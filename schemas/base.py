@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 #: schema name -> message class, filled as message classes are defined.
 REGISTRY: dict[str, type["Message"]] = {}
@@ -21,7 +21,17 @@ def _list_to_tuple(value: Any) -> Any:
 #: Fixed-length float vectors. msgpack and JSON carry them as arrays (lists); strict pydantic wants
 #: tuples, so lists are turned into tuples first, the float checks stay strict.
 tuple_from_list = BeforeValidator(_list_to_tuple)
-Vector3 = Annotated[tuple[float, float, float], tuple_from_list]
+#: [choice] Largest coordinate of a position (m): no frame of this robot is 10 km from another, and
+#: a bound keeps 1e308 (finite, but inf once squared) out of the geometry behind the wire.
+MAX_COORDINATE_M = 1e4
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Vector3 = Annotated[tuple[Coordinate, Coordinate, Coordinate], tuple_from_list]
+#: [choice] A pixel coordinate (u or v): an image side is at most 8192 px (schemas/sensing.py); the
+#: bound is loose so that "outside the image" is the handler's typed answer, but it keeps 1e308 out.
+MAX_PIXEL_COORDINATE = 1e6
+PixelCoordinate = Annotated[float, Field(ge=-MAX_PIXEL_COORDINATE, le=MAX_PIXEL_COORDINATE)]
+PixelUV = tuple[PixelCoordinate, PixelCoordinate]
+"""(u = column, v = row) in an image, pixels."""
 Quaternion = Annotated[tuple[float, float, float, float], tuple_from_list]
 
 

@@ -19,7 +19,7 @@ import msgpack
 from pydantic import ValidationError
 
 from schemas.base import Message
-from schemas.errors import DecodeError
+from schemas.errors import DecodeError, clip, clipped_repr
 
 M = TypeVar("M", bound=Message)
 
@@ -84,17 +84,43 @@ def unpack_envelope(payload: bytes, max_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES) 
     if not payload:
         raise DecodeError("empty payload; expected a msgpack envelope {schema, version, body}")
     try:
-        envelope = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        envelope = msgpack.unpackb(payload, raw=False, strict_map_key=True, object_pairs_hook=_map_without_duplicates)
     except msgpack.ExtraData:
         raise DecodeError("payload has trailing bytes after the msgpack envelope") from None
-    except (ValueError, msgpack.UnpackException, TypeError) as exc:
-        raise DecodeError(f"payload is not valid msgpack: {exc}") from None
+    except _DuplicateKey as exc:
+        raise DecodeError(f"a map in the payload has the key {clipped_repr(exc.key)} twice", key=exc.key) from None
+    except (ValueError, msgpack.UnpackException, TypeError, RecursionError) as exc:
+        raise DecodeError(f"payload is not valid msgpack: {clip(str(exc))}") from None
     if not isinstance(envelope, dict) or set(envelope) != {"schema", "version", "body"}:
-        got = sorted(map(str, envelope)) if isinstance(envelope, dict) else type(envelope).__name__
+        got = sorted(map(str, envelope))[:10] if isinstance(envelope, dict) else type(envelope).__name__
         raise DecodeError("payload must be a map with exactly the keys schema, version, body", got=got)
+    if not isinstance(envelope["schema"], str):
+        raise DecodeError("envelope schema must be a string", got=type(envelope["schema"]).__name__)
+    # An integer, exactly: 1.0 and true equal 1 in Python, but the schema says integer.
+    if type(envelope["version"]) is not int:
+        raise DecodeError("envelope version must be an integer", got=type(envelope["version"]).__name__)
     if not isinstance(envelope["body"], dict):
         raise DecodeError("envelope body must be a map of the message's fields", got=type(envelope["body"]).__name__)
     return envelope
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: Any) -> None:
+        super().__init__()
+        self.key = key
+
+
+def _map_without_duplicates(pairs: list[tuple[Any, Any]]) -> dict:
+    """msgpack maps may repeat a key (the last one wins by default): the envelope's schema says a
+    map has each field once, so a repeated key is refused rather than silently dropped."""
+    out = dict(pairs)
+    if len(out) != len(pairs):
+        seen: set = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _DuplicateKey(key)
+            seen.add(key)
+    return out
 
 
 def decode(payload: bytes | bytearray | memoryview, message_type: type[M], *,
@@ -102,11 +128,12 @@ def decode(payload: bytes | bytearray | memoryview, message_type: type[M], *,
     """Envelope bytes to a validated message of ``message_type``, or :class:`DecodeError`."""
     envelope = unpack_envelope(bytes(payload), max_bytes)
     if envelope["schema"] != message_type.schema_name:
-        raise DecodeError(f"expected schema {message_type.schema_name!r}, got {envelope['schema']!r}",
-                          expected=message_type.schema_name, got=envelope["schema"])
+        # The name once, clipped: the error must not echo a huge name back (twice, as it once did).
+        raise DecodeError(f"expected schema {message_type.schema_name!r}, got {clipped_repr(envelope['schema'])}",
+                          expected=message_type.schema_name)
     if envelope["version"] != message_type.schema_version:
         raise DecodeError(f"schema {message_type.schema_name!r}: expected version {message_type.schema_version}, "
-                          f"got {envelope['version']!r}", expected=message_type.schema_version, got=envelope["version"])
+                          f"got {clipped_repr(envelope['version'])}", expected=message_type.schema_version)
     return validate_body(envelope["body"], message_type)
 
 
@@ -119,10 +146,16 @@ def validate_body(body: dict[str, Any], message_type: type[M]) -> M:
 
 
 def _summary(exc: ValidationError) -> str:
-    parts = [f"{'.'.join(map(str, e['loc'])) or '(body)'}: {e['msg']}" for e in exc.errors()[:5]]
+    parts = [f"{_loc(e) or '(body)'}: {clip(e['msg'])}" for e in exc.errors(include_input=False)[:5]]
     more = exc.error_count() - len(parts)
     return "; ".join(parts) + (f"; and {more} more" if more > 0 else "")
 
 
 def _errors(exc: ValidationError) -> list[dict[str, Any]]:
-    return [{"field": ".".join(map(str, e["loc"])), "message": e["msg"], "type": e["type"]} for e in exc.errors()[:20]]
+    return [{"field": _loc(e), "message": clip(e["msg"]), "type": e["type"]} for e in exc.errors(include_input=False)[:20]]
+
+
+def _loc(error: dict) -> str:
+    """The field path of one pydantic error; a location may hold a key the sender chose (an unknown
+    field's name), so each part is clipped."""
+    return ".".join(clip(str(part), 64) for part in error["loc"])

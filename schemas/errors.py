@@ -49,7 +49,7 @@ class HitlError(Exception):
         self.detail = detail
 
     def to_reply(self) -> ErrorReply:
-        return ErrorReply(code=self.code, message=self.message, detail=_plain(self.detail))
+        return bounded(ErrorReply(code=self.code, message=self.message, detail=_plain(self.detail)))
 
     def __str__(self) -> str:
         return f"{self.code.value}: {self.message}" + (f" {self.detail}" if self.detail else "")
@@ -98,6 +98,61 @@ class RemoteError(HitlError):
         self.reply = reply
 
 
+#: Longest message of an error reply (characters), and longest string, list or map inside its detail.
+#: [choice] an error tells what was wrong, never echoes the input whole: a 60 MB bad schema name
+#: must not come back as a 60 MB (or 120 MB) reply. The longest bounded reply is a few KiB.
+MAX_ERROR_MESSAGE_CHARS = 1000
+MAX_DETAIL_STRING_CHARS = 200
+MAX_DETAIL_ITEMS = 20
+
+
+def clip(text: str, limit: int = MAX_DETAIL_STRING_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how much was cut."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
+
+
+def clipped_repr(value: Any, limit: int = MAX_DETAIL_STRING_CHARS) -> str:
+    """``repr(value)`` for an error message, at most about ``limit`` characters (without building the
+    repr of a huge value first)."""
+    if isinstance(value, (str, bytes, bytearray)) and len(value) > limit:
+        return f"{value[:limit]!r}... ({len(value) - limit} more)"
+    if isinstance(value, (list, tuple, dict)) and len(value) > MAX_DETAIL_ITEMS:
+        return f"<{type(value).__name__} of {len(value)} items>"
+    return clip(repr(value), limit)
+
+
+def bounded(reply: ErrorReply) -> ErrorReply:
+    """The same error with its message and detail cut to the limits above."""
+    detail = _bounded_detail(reply.detail)
+    message = clip(reply.message, MAX_ERROR_MESSAGE_CHARS)
+    if message is reply.message and detail == reply.detail:
+        return reply
+    return ErrorReply(code=reply.code, message=message, detail=detail)
+
+
+def _bounded_detail(value: Any, depth: int = 0) -> Any:
+    if depth > 4:
+        return "..."
+    if isinstance(value, str):
+        return clip(value)
+    if isinstance(value, (bytes, bytearray, memoryview)):
+        return clipped_repr(bytes(value[:MAX_DETAIL_STRING_CHARS + 1]))
+    if isinstance(value, dict):
+        items = list(value.items())
+        out = {clip(str(k), 64): _bounded_detail(v, depth + 1) for k, v in items[:MAX_DETAIL_ITEMS]}
+        if len(items) > MAX_DETAIL_ITEMS:
+            out["..."] = f"{len(items) - MAX_DETAIL_ITEMS} more"
+        return out
+    if isinstance(value, (list, tuple)):
+        out = [_bounded_detail(v, depth + 1) for v in value[:MAX_DETAIL_ITEMS]]
+        if len(value) > MAX_DETAIL_ITEMS:
+            out.append(f"... {len(value) - MAX_DETAIL_ITEMS} more")
+        return out
+    return value
+
+
 def _plain(value: Any) -> Any:
     """Detail values as msgpack-safe plain data (numbers, strings, lists, maps)."""
     if isinstance(value, dict):
@@ -106,4 +161,4 @@ def _plain(value: Any) -> Any:
         return [_plain(v) for v in value]
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
-    return repr(value)
+    return clipped_repr(value)

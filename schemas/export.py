@@ -38,8 +38,9 @@ def payload_schema(message_type: type[Message]) -> dict[str, Any]:
         "required": ["schema", "version", "body"],
         "additionalProperties": False,
         "properties": {
-            "schema": {"const": message_type.schema_name},
-            "version": {"const": message_type.schema_version},
+            "schema": {"type": "string", "const": message_type.schema_name},
+            # "integer": JSON Schema's const alone would let 1.0 stand for 1; the decoder does not.
+            "version": {"type": "integer", "const": message_type.schema_version},
             "body": body,
         },
         "$defs": defs,

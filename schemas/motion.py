@@ -5,7 +5,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from schemas.base import Message, Struct
+from schemas.base import Message, PixelUV, Struct
 from schemas.grasp import Grasp
 from schemas.sensing import RGBDFrame
 
@@ -86,7 +86,7 @@ class AssistRequest(Message):
 
     frame: RGBDFrame
     """The image the user selected in (its depth de-projects the pixel)."""
-    pixel_uv: tuple[float, float] = Field(strict=False)
+    pixel_uv: PixelUV = Field(strict=False)
     """(u = column, v = row) of the selected point."""
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from schemas.arrays import Array
-from schemas.base import Message
+from schemas.base import Message, PixelUV
 from schemas.grasp import Grasp
 from schemas.motion import StageTime
 from schemas.quality import CollisionBox
@@ -24,7 +24,7 @@ class TaskRequest(Message):
     schema_name = "hitl.TaskRequest"
     schema_version = 1
 
-    pixel_uv: tuple[float, float] | None = Field(None, strict=False)
+    pixel_uv: PixelUV | None = Field(None, strict=False)
     """The object at this pixel of view pose 0's image; with ``object_name``, which instance it is."""
     object_name: str | None = Field(None, max_length=64)
     """A known object of the vision service's database (the known-object path)."""

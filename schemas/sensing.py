@@ -24,10 +24,11 @@ class Intrinsics(Struct):
 
     width_px: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
     height_px: int = Field(gt=0, le=MAX_IMAGE_SIDE_PX)
-    fx_px: float = Field(gt=0)
-    fy_px: float = Field(gt=0)
-    cx_px: float
-    cy_px: float
+    # [choice] bounds far beyond any lens, so that huge values are refused here, not overflowed later.
+    fx_px: float = Field(gt=0, le=1e6)
+    fy_px: float = Field(gt=0, le=1e6)
+    cx_px: float = Field(ge=-1e6, le=1e6)
+    cy_px: float = Field(ge=-1e6, le=1e6)
 
     def matrix(self) -> np.ndarray:
         """The 3x3 camera matrix K."""

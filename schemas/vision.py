@@ -5,7 +5,7 @@ import numpy as np
 from pydantic import Field
 
 from schemas.arrays import Array
-from schemas.base import Message, Vector3
+from schemas.base import Message, PixelUV, Vector3
 from schemas.geometry import Pose
 from schemas.grasp import Grasp
 from schemas.sensing import FrameId, FrameOrId, PointCloud
@@ -14,7 +14,6 @@ from schemas.sensing import FrameId, FrameOrId, PointCloud
 VOTING_FRAMES = 5
 MAX_FRAMES = 10
 
-PixelUV = tuple[float, float]
 
 
 class SegmentRequest(Message):

@@ -27,7 +27,7 @@ import zenoh
 
 from schemas import codec, keys
 from schemas.base import Message
-from schemas.errors import ErrorCode, ErrorReply, HitlError
+from schemas.errors import ErrorCode, ErrorReply, HitlError, bounded
 from schemas.keys import QuerySpec, Req, Rep, TopicSpec, Msg
 from schemas.service import Health, HealthRequest
 from services import __version__
@@ -219,6 +219,7 @@ class Service:
         return codec.decode(raw, spec.request, max_bytes=self.config.max_payload_bytes)
 
     def _reply_error(self, query: zenoh.Query, key: str, error: ErrorReply, start: float) -> None:
+        error = bounded(error)  # never echo a huge input back (schemas/errors.py)
         query.reply_err(codec.encode(error), encoding=zenoh.Encoding(codec.encoding_label(ErrorReply)))
         level = logging.WARNING if error.code != ErrorCode.INTERNAL else logging.ERROR
         self.log.log(level, "%s %s %.2f ms: %s", key, error.code.value, _ms_since(start), error.message)

@@ -336,3 +336,62 @@ def test_large_arrays_are_spliced_byte_for_byte_as_msgpack_packs_them():
     payload = codec.encode(burst)
     assert payload == msgpack.packb(envelope, use_bin_type=True)
     assert_same(codec.decode(payload, RGBDBurst), burst)
+
+
+# -- the envelope accepts exactly what its schema says (issue 14) ---------------------------------
+@pytest.mark.parametrize("version", [1.0, True, "1", None])
+def test_version_must_be_an_integer(version):
+    env = envelope_of("hitl.HealthRequest")
+    env["version"] = version
+    with pytest.raises(DecodeError, match="version must be an integer"):
+        codec.decode(pack(env), HealthRequest)
+
+
+def test_schema_must_be_a_string():
+    env = envelope_of("hitl.HealthRequest")
+    env["schema"] = 7
+    with pytest.raises(DecodeError, match="schema must be a string"):
+        codec.decode(pack(env), HealthRequest)
+
+
+def raw_map(*pairs) -> bytes:
+    """A msgpack map with the pairs as given: repeated keys survive (a dict would merge them)."""
+    packer = msgpack.Packer(use_bin_type=True)
+    return packer.pack_map_header(len(pairs)) + b"".join(packer.pack(k) + packer.pack(v) for k, v in pairs)
+
+
+def test_a_duplicated_key_is_refused_in_the_envelope_and_in_the_body():
+    envelope = raw_map(("schema", "hitl.Evil"), ("schema", "hitl.HealthRequest"), ("version", 1), ("body", {}))
+    with pytest.raises(DecodeError, match="key 'schema' twice"):
+        codec.decode(envelope, HealthRequest)
+    packer = msgpack.Packer(use_bin_type=True)
+    nested = (packer.pack_map_header(3) + packer.pack("schema") + packer.pack("hitl.PointCloud") + packer.pack("version")
+              + packer.pack(1) + packer.pack("body") + raw_map(("frame", "x"), ("frame", "base")))
+    with pytest.raises(DecodeError, match="key 'frame' twice"):
+        codec.decode(nested, PointCloud)
+
+
+def test_errors_never_echo_a_huge_input():
+    name = "x" * 5_000_000
+    for env in ({"schema": name, "version": 1, "body": {}},
+                {"schema": "hitl.HealthRequest", "version": 1, "body": {name: 1}},
+                {"schema": "hitl.Health", "version": 1, "body": {**envelope_of("hitl.Health")["body"], "pid": name}}):
+        with pytest.raises(DecodeError) as err:
+            codec.decode(pack(env), REGISTRY[env["schema"]] if env["schema"] in REGISTRY else HealthRequest)
+        assert len(codec.encode(err.value.to_reply())) < 8192
+
+
+def test_huge_finite_numbers_are_refused_where_geometry_would_overflow():
+    env = envelope_of("hitl.SceneRequest")
+    view = env["body"]["views"][0]
+    view["T_base_cam"]["position_m"] = [1e308, 0.0, 0.0]   # finite, but inf once squared
+    with pytest.raises(DecodeError, match="position_m"):
+        codec.decode(pack(env), SceneRequest)
+    env = envelope_of("hitl.SceneRequest")
+    env["body"]["pixel_uv"] = [1e308, 10.0]
+    with pytest.raises(DecodeError, match="pixel_uv"):
+        codec.decode(pack(env), SceneRequest)
+    env = envelope_of("hitl.PointCloud")
+    env["body"]["points_m"] = {"dtype": "float32", "shape": [1, 3], "data": np.array([[3e38, 0, 0]], np.float32).tobytes()}
+    with pytest.raises(DecodeError, match="non-finite value"):
+        codec.decode(pack(env), PointCloud)

@@ -207,3 +207,17 @@ def test_shared_memory_settings_are_checked():
         ShmSettings(threshold_bytes=-1)
     with pytest.raises(ValueError, match="shm"):
         ServiceConfig(shm={"pool_bytes": 10})
+
+
+def test_error_replies_are_bounded_whatever_the_input(service, session):
+    """A 20 MB bad schema name once came back twice over (issue 14): the reply stays a few KiB."""
+    import msgpack
+    bad = msgpack.packb({"schema": "x" * 20_000_000, "version": 1, "body": {}})
+    replies = list(session.get(ECHO.key("demo"), payload=bad, timeout=30.0))
+    assert len(replies) == 1 and replies[0].err is not None
+    raw = replies[0].err.payload.to_bytes()
+    assert len(raw) < 8192
+    assert codec.decode(raw, ErrorReply).code == ErrorCode.BAD_REQUEST
+    with pytest.raises(RemoteError) as err:  # a handler's own error with a huge detail is cut too
+        call(session, ECHO.key("demo"), PointCloud(frame="nowhere", points_m=np.zeros((1, 3), np.float32)), PointCloud)
+    assert err.value.code == ErrorCode.BAD_REQUEST
