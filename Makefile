@@ -6,6 +6,8 @@
 #   make up/down   both machines' supervisors on this one (loopback, two routers)
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
 #   make eval      the dissertation's chapter-8 experiments in the sim: experiments/results/report.md
+#   make fuzz      every query key driven by its JSON Schema plus byte mutations, 10,000 inputs per key
+#                  (FUZZ_ARGS=--quick: 200), results in bench/results/fuzz.json; not part of make test
 #   make train     generate training and held-back scenes (run/), train the learned segmenter,
 #                  write services/vision/segmentation/weights/learned.pt and its model card
 
@@ -15,7 +17,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean train eval
+.PHONY: setup test demo schemas supervisord bench up down clean train eval fuzz
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -71,6 +73,11 @@ $(HELDBACK_DATA)/manifest.json: | setup
 train: setup $(TRAIN_DATA)/manifest.json $(HELDBACK_DATA)/manifest.json
 	$(PY) -m services.vision.segmentation.train --data $(TRAIN_DATA) --heldback $(HELDBACK_DATA) \
 		--out $(WEIGHTS) --epochs $(TRAIN_EPOCHS) --seed 0
+
+# Fuzzing (issue 14 item 8): 0 crashes, 0 hangs, 0 arm motion on refused input, services alive.
+FUZZ_ARGS ?=
+fuzz: setup
+	$(PY) -m bench.fuzz $(FUZZ_ARGS)
 
 up: setup
 	bash deploy/supervise.sh gpu-box up --loopback

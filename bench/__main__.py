@@ -8,7 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-AREAS = sorted(p.stem for p in Path(__file__).parent.glob("*.py") if p.stem not in {"__init__", "__main__", "common"})
+#: ``fuzz`` is a target of its own (``make fuzz``): hours for the full run, not a benchmark.
+AREAS = sorted(p.stem for p in Path(__file__).parent.glob("*.py") if p.stem not in {"__init__", "__main__", "common", "fuzz"})
 
 
 def main(argv: list[str]) -> int:

@@ -22,6 +22,7 @@ import zenoh
 from bench.common import row, write_results
 from schemas import keys
 from schemas.driver import ArmState
+from schemas.errors import RemoteError
 from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskReply, TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
@@ -122,7 +123,11 @@ def pick(session: zenoh.Session, objects: list[str], seed: int, name: str | None
     start = time.monotonic()
     request = (TaskRequest(object_name=name, auto_confirm=True) if name else
                TaskRequest(pixel_uv=(float(np.median(cols)), float(np.median(rows))), auto_confirm=True))
-    reply = call(session, keys.ORCHESTRATOR_TASK.key(robot), request, TaskReply, 300)
+    try:
+        reply = call(session, keys.ORCHESTRATOR_TASK.key(robot), request, TaskReply, 300)
+    except RemoteError as exc:   # a failed task is a typed error reply (issue 14): a miss, with its reason
+        reply = TaskReply(task_id=int(exc.detail.get("task_id", 0)), path=exc.detail.get("path", "none"), success=False,
+                          message=str(exc), stages=[])
     return reply, time.monotonic() - start
 
 

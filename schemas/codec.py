@@ -11,8 +11,10 @@ the version, then every field (types, ranges, dtypes, shapes, finiteness).
 """
 from __future__ import annotations
 
+import math
 import os
 import struct
+import time
 from typing import Any, TypeVar
 
 import msgpack
@@ -69,6 +71,34 @@ def _parts(message: Message) -> list[bytes | memoryview]:
         start = at + 18
     parts.append(skeleton[start:])
     return parts
+
+
+#: The attachment of a query (a msgpack map) says when the caller stops waiting for its answer:
+#: ``{"sent_unix_s": wall clock at sending, "timeout_s": how long it waits}``. A service does not
+#: start a query whose caller has given up, and a long task stops when its caller's time is up.
+#: Wall clock, because the queue a query waited in is invisible to the service; the two machines'
+#: clocks must agree (NTP) to well within the shortest timeout.
+def deadline_attachment(timeout_s: float, sent_unix_s: float | None = None) -> bytes:
+    return msgpack.packb({"sent_unix_s": time.time() if sent_unix_s is None else sent_unix_s,
+                          "timeout_s": float(timeout_s)})
+
+
+def remaining_s(attachment: bytes | None, now_unix_s: float | None = None) -> float | None:
+    """Seconds the caller of a query still waits (<= 0: it has given up), or None where the query
+    carries no (readable) deadline. A sending time ahead of this clock counts as "just sent"."""
+    if not attachment or len(attachment) > 256:
+        return None
+    try:
+        fields = msgpack.unpackb(attachment, raw=False, strict_map_key=True)
+    except (ValueError, msgpack.UnpackException, TypeError):
+        return None
+    if not isinstance(fields, dict):
+        return None
+    sent, timeout = fields.get("sent_unix_s"), fields.get("timeout_s")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (sent, timeout)):
+        return None
+    now = time.time() if now_unix_s is None else now_unix_s
+    return float(timeout) - max(0.0, now - float(sent))
 
 
 def encoding_label(message_type: type[Message]) -> str:

@@ -44,15 +44,19 @@ class RGBDFrame(Message):
     """One registered colour + depth image with its intrinsics and where the camera was."""
 
     schema_name = "hitl.RGBDFrame"
-    schema_version = 2   # 2: frame_id
+    schema_version = 3   # 2: frame_id; 3: source, and stamp_s on the wall clock
 
     frame_id: FrameId
     """Unique per frame, assigned by the camera driver; later requests may name the frame by it
     instead of carrying its pixels (see ``FrameOrId``)."""
     camera: str = Field(min_length=1, max_length=64)
     """Which camera, e.g. ``hand``."""
+    source: str = Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    """Who captured it: the principal of the camera driver (``camera``; the simulated world serves
+    the camera under that name). A consumer refuses frames from a source it does not expect."""
     stamp_s: float = Field(ge=0)
-    """Capture time, seconds."""
+    """Capture time, seconds since the Unix epoch on the capturing machine's clock (NTP): a consumer
+    refuses a frame older than its ``max_age_s`` (``services/common/frames.py``)."""
     intrinsics: Intrinsics
     color_rgb: Array(np.uint8, (None, None, 3))
     """(H, W, 3) 8-bit RGB, registered to the depth image."""

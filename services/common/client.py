@@ -37,7 +37,8 @@ def call(session: zenoh.Session, key: str, request: Message, reply_type: type[R]
     start = time.monotonic()
     shm = shm or shm_payloads.DEFAULT
     replies = session.get(key, payload=shm.payload(codec.encode(request)),
-                          encoding=zenoh.Encoding(codec.encoding_label(type(request))), timeout=timeout_s)
+                          encoding=zenoh.Encoding(codec.encoding_label(type(request))), timeout=timeout_s,
+                          attachment=codec.deadline_attachment(timeout_s))  # so a late query is not run
     for reply in replies:
         if reply.ok is not None:
             return codec.decode(reply.ok.payload.to_bytes(), reply_type, max_bytes=max_bytes)

@@ -8,17 +8,26 @@ query and kept. The vision service fetches from the camera and serves ``vision/f
 ring; the detect service fetches from ``vision/frames``, on the same machine. So each frame leaves
 the camera's machine at most once, and only when a service on the other machine needs it (see the
 README, "The wire"). An id that no ring holds any more is answered ``not_found`` naming it.
+
+Every frame a :class:`FrameSource` hands out is checked against :class:`FrameTrust`: it must come
+from an expected source (the camera driver's principal) and be recent (its wall-clock capture
+stamp); otherwise the request is refused with ``bad_request`` naming the frame and the reason. The
+ACL (deploy/) decides who may serve frames at all; this check keeps a stale or foreign frame, given
+inline or kept in a ring, out of a plan.
 """
 from __future__ import annotations
 
 import threading
+import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
+from pydantic import BaseModel, ConfigDict, Field
+
 from schemas import keys
 from schemas.driver import FramesRequest, RGBDBurst
-from schemas.errors import NotFound
+from schemas.errors import BadRequest, NotFound
 from schemas.keys import QuerySpec
 from schemas.sensing import RGBDFrame
 from services.common.client import call
@@ -39,6 +48,41 @@ class FrameRingSettings:
     def __post_init__(self) -> None:
         if not 1 <= self.capacity <= 1024:
             raise ValueError(f"capacity must be 1 to 1024 frames, got {self.capacity!r}")
+
+
+class FrameTrust(BaseModel):
+    """Which frames a consumer believes: their source and their age."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    sources: tuple[str, ...] = ("camera",)
+    """Principals whose frames are accepted (RGBDFrame.source): the camera driver (the simulated
+    world serves the camera under the same name)."""
+    max_age_s: float = Field(300.0, gt=0, le=86400)
+    """[choice] Oldest frame accepted (s since its capture stamp): a task holds view 0's burst through
+    the scan, the refinement and the user's confirmation (up to 120 s, then the assisted control
+    starts from the same frame), with room for a busy machine."""
+    max_ahead_s: float = Field(2.0, ge=0, le=60)
+    """[choice] A stamp this far in the future is refused: the machines' clocks agree (NTP) to well
+    under a second, and a frame from the future is forged or its clock is wrong."""
+
+    def problem(self, frame: RGBDFrame, now_s: float | None = None) -> str | None:
+        """Why this frame is not to be believed, or None."""
+        if frame.source not in self.sources:
+            return f"frame {frame.frame_id!r} comes from {frame.source!r}, not from {' or '.join(self.sources)}"
+        age = (time.time() if now_s is None else now_s) - frame.stamp_s
+        if age > self.max_age_s:
+            return f"frame {frame.frame_id!r} is {age:.1f} s old (at most {self.max_age_s:g} s)"
+        if age < -self.max_ahead_s:
+            return f"frame {frame.frame_id!r} is stamped {-age:.1f} s in the future (clock or forgery)"
+        return None
+
+    def check(self, frames: Iterable[RGBDFrame]) -> None:
+        """BadRequest naming the first frame not to be believed."""
+        for frame in frames:
+            problem = self.problem(frame)
+            if problem is not None:
+                raise BadRequest(f"refused: {problem}", field="frames", frame_id=frame.frame_id, source=frame.source)
 
 
 class FrameRing:
@@ -92,16 +136,19 @@ Fetch = Callable[[list[str]], list[RGBDFrame]]
 class FrameSource:
     """A ring filled by the requests' frames and, for ids it lacks, by ``fetch`` (None: only the ring)."""
 
-    def __init__(self, ring: FrameRing, fetch: Fetch | None = None) -> None:
+    def __init__(self, ring: FrameRing, fetch: Fetch | None = None, trust: FrameTrust = FrameTrust()) -> None:
         self.ring = ring
         self._fetch = fetch
+        self.trust = trust
         self._fetching = threading.Lock()  # two requests for one missing frame fetch it once
         self.fetched = 0
         """Frames fetched from upstream."""
 
     def resolve(self, items: Sequence[RGBDFrame | str]) -> list[RGBDFrame]:
-        """Each item a frame or a frame id; the frames, in order."""
-        self.ring.put(f for f in items if isinstance(f, RGBDFrame))
+        """Each item a frame or a frame id; the frames, in order, each checked against ``trust``."""
+        given = [f for f in items if isinstance(f, RGBDFrame)]
+        self.trust.check(given)            # before the ring: a refused frame is not kept either
+        self.ring.put(given)
         wanted = [f for f in items if isinstance(f, str)]
         if not wanted:
             return list(items)
@@ -113,6 +160,7 @@ class FrameSource:
                     self.fetched += len(frames)
                     self.ring.put(frames)
         by_id = dict(zip(wanted, self.ring.get(wanted)))
+        self.trust.check(by_id.values())   # fetched from upstream, or kept: still from the source, still fresh
         return [by_id[f] if isinstance(f, str) else f for f in items]
 
     def answer(self, request: FramesRequest) -> RGBDBurst:

@@ -10,6 +10,12 @@ blocks Zenoh's own threads (DESIGN.md pitfalls). Every query is answered: with t
 with an encoded :class:`~schemas.errors.ErrorReply` through ``reply_err`` (bad_request for input
 that does not decode, the handler's own :class:`~schemas.errors.HitlError` code, internal for any
 other exception). Each query logs one line with its outcome and duration.
+
+A query carries its caller's deadline (``schemas/codec.py``, ``deadline_attachment``): one whose
+caller has already given up is answered ``timeout`` and not run, and a handler can read the
+deadline of the query it serves (:func:`query_deadline`) to stop when nobody waits any more. A
+query registered ``exclusive`` runs one at a time, and a second one is answered ``busy`` at once
+instead of waiting in the queue (a task, an arm motion).
 """
 from __future__ import annotations
 
@@ -35,6 +41,15 @@ from services.common.config import ServiceConfig
 from services.common.shm import ShmPayloads, zenoh_shm_enabled
 
 Handler = Callable[[Any], Message]
+
+_local = threading.local()
+
+
+def query_deadline() -> float | None:
+    """The ``time.monotonic()`` at which the caller of the query this thread is handling stops
+    waiting, or None (no query, or one without a deadline)."""
+    return getattr(_local, "deadline", None)
+
 
 #: How long ``close()`` waits for a worker to finish the query it is handling (s).
 WORKER_JOIN_TIMEOUT_S = 5.0
@@ -81,6 +96,9 @@ class Service:
         self.shm = ShmPayloads(config.shm, zenoh_shm_enabled(zenoh_config))
         """Where large replies and publications are allocated (shared memory, or plain bytes)."""
         self._handlers: list[tuple[QuerySpec, Handler]] = []
+        self._exclusive: set[str] = set()
+        self._runners: list[threading.Thread] = []
+        self._runners_lock = threading.Lock()
         self._publishers: list[Publisher] = []
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
@@ -95,13 +113,16 @@ class Service:
         self.query(keys.health(self.name), self._health)
 
     # -- building ---------------------------------------------------------------------------
-    def query(self, spec: QuerySpec[Req, Rep], handler: Callable[[Req], Rep]) -> None:
-        """Answer ``spec`` with ``handler(request) -> reply``. Raise a HitlError for a typed error."""
+    def query(self, spec: QuerySpec[Req, Rep], handler: Callable[[Req], Rep], *, exclusive: bool = False) -> None:
+        """Answer ``spec`` with ``handler(request) -> reply``. Raise a HitlError for a typed error.
+        ``exclusive``: one at a time; while one runs, another is answered ``busy`` at once."""
         if spec.service != self.name:
             raise ValueError(f"service {self.name!r} cannot serve {spec.service}/{spec.name}")
         if self._session is not None:
             raise RuntimeError("register queries before start()")
         self._handlers.append((spec, handler))
+        if exclusive:
+            self._exclusive.add(spec.name)
 
     def publisher(self, spec: TopicSpec[Msg]) -> Publisher[Msg]:
         """A typed publisher on ``spec``; usable once the service has started."""
@@ -170,9 +191,12 @@ class Service:
         for entity in reversed(self._declared):
             entity.undeclare()  # closes each queryable's channel, which ends its worker
         self._declared.clear()
-        for worker in self._workers:
+        with self._runners_lock:
+            runners = list(self._runners)
+        for worker in self._workers + runners:
             worker.join(WORKER_JOIN_TIMEOUT_S)
         self._workers.clear()
+        self._runners.clear()
         self._session.close()
         self._session = None
         self.log.info("%s closed", self.name)
@@ -185,18 +209,56 @@ class Service:
 
     # -- serving ----------------------------------------------------------------------------
     def _serve(self, spec: QuerySpec, key: str, handler: Handler, queryable: zenoh.Queryable) -> None:
+        exclusive = threading.Lock() if spec.name in self._exclusive else None
+        since = [0.0]
         for query in queryable:  # ends when the queryable is undeclared
-            with query:  # a query not dropped keeps its caller waiting until the timeout
-                self._answer(spec, key, handler, query)
+            start = time.perf_counter()
+            remaining = codec.remaining_s(query.attachment.to_bytes() if query.attachment is not None else None)
+            deadline = None if remaining is None else time.monotonic() + remaining
+            if remaining is not None and remaining <= 0:
+                with query:  # its caller has given up: running it now would act for nobody
+                    self._reply_error(query, key, ErrorReply(
+                        code=ErrorCode.TIMEOUT, message=f"not run: its caller stopped waiting {-remaining:.3f} s ago",
+                        detail={"service": self.name, "key": key}), start)
+                continue
+            if exclusive is None:
+                with query:  # a query not dropped keeps its caller waiting until the timeout
+                    self._answer(spec, key, handler, query, deadline)
+                continue
+            if not exclusive.acquire(blocking=False):
+                with query:
+                    self._reply_error(query, key, ErrorReply(
+                        code=ErrorCode.BUSY, message=f"{self.name} is busy with another {spec.name} request "
+                                                     f"(for {time.monotonic() - since[0]:.1f} s); try again when it ends",
+                        detail={"service": self.name, "key": key}), start)
+                continue
+            since[0] = time.monotonic()
+            runner = threading.Thread(target=self._run_exclusive, args=(spec, key, handler, query, deadline, exclusive),
+                                      name=f"{self.name}:{spec.name}:run", daemon=True)
+            with self._runners_lock:
+                self._runners = [r for r in self._runners if r.is_alive()] + [runner]
+            runner.start()
 
-    def _answer(self, spec: QuerySpec, key: str, handler: Handler, query: zenoh.Query) -> None:
+    def _run_exclusive(self, spec: QuerySpec, key: str, handler: Handler, query: zenoh.Query, deadline: float | None,
+                       lock: threading.Lock) -> None:
+        with query:
+            # Free before the reply goes: a caller that sends its next request on the reply is not busy.
+            self._answer(spec, key, handler, query, deadline, done=lock.release)
+
+    def _answer(self, spec: QuerySpec, key: str, handler: Handler, query: zenoh.Query, deadline: float | None = None,
+                done: Callable[[], None] = lambda: None) -> None:
         start = time.perf_counter()
         try:
-            request = self._decode_request(spec, query)
-            reply = handler(request)
-            if not isinstance(reply, spec.reply):
-                raise TypeError(f"handler of {spec.name} returned {type(reply).__name__}, not {spec.reply.__name__}")
-            payload = codec.encode(reply)
+            _local.deadline = deadline
+            try:
+                request = self._decode_request(spec, query)
+                reply = handler(request)
+                if not isinstance(reply, spec.reply):
+                    raise TypeError(f"handler of {spec.name} returned {type(reply).__name__}, not {spec.reply.__name__}")
+                payload = codec.encode(reply)
+            finally:
+                _local.deadline = None
+                done()
         except HitlError as exc:
             self._reply_error(query, key, exc.to_reply(), start)
             return

@@ -15,6 +15,11 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from schemas.driver import ArmState
+from services.core.collision import gripper_boxes, lowest_point_m
+from services.core.gripper import GRIPPER, Gripper2F85
+
+#: The table top's height in the base frame B (m): B's origin lies on the table top (z up).
+TABLE_TOP_Z_M = 0.0
 
 PREGRASP_DISTANCE_M = 0.1
 """The pre-grasp pose stands this far back along the approach direction: "the distance is set to
@@ -138,6 +143,28 @@ class ArmDescription:
         ws = self.workspace
         return (f"position {np.round(p, 4).tolist()} is outside the workspace {ws.lo_m}..{ws.hi_m} "
                 f"(reach {self.reach_m} m)")
+
+
+def pose_problem(arm: ArmDescription, T_base_gripper: np.ndarray, gripper: Gripper2F85 = GRIPPER,
+                 table_top_z_m: float = TABLE_TOP_Z_M) -> str | None:
+    """Why the gripper may not go to this pose, or None if it may: a rigid transform, G's origin in
+    the workspace and reach, and no gripper box below the table top (``arm.table_clearance_m``).
+
+    The one check of a target pose: the motion service runs it on every waypoint of a command
+    before anything moves, and the arm driver (the simulated world) runs it again on each move."""
+    T = np.asarray(T_base_gripper, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        return f"T_base_gripper must be a finite 4x4 matrix, got shape {T.shape}"
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0 or not np.allclose(T[3], [0, 0, 0, 1]):
+        return "T_base_gripper is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)"
+    problem = arm.position_problem(T[:3, 3])
+    if problem is not None:
+        return problem
+    lowest = float(lowest_point_m(T, gripper_boxes(gripper=gripper), offset_m=-table_top_z_m)[0])
+    if lowest < arm.table_clearance_m:
+        return f"the gripper would reach {lowest:.4f} m below the table top"
+    return None
 
 
 def at_pose(state: ArmState, T_base_target: np.ndarray, arm: ArmDescription) -> bool:

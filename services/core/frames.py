@@ -29,7 +29,10 @@ class RGBD:
     intrinsics: Intrinsics
     T_base_cam: np.ndarray | None  # (4, 4) or None
     stamp_s: float = 0.0
+    """Capture time, Unix epoch seconds (wall clock), as on the wire."""
     camera: str = "hand"
+    source: str = "unknown"
+    """Who captured it (``schemas.sensing.RGBDFrame.source``); a driver sets its principal."""
     frame_id: str = field(default_factory=lambda: new_frame_id("local"))
     """Names this frame's pixels (caches key on it); a camera driver assigns ``<camera>/<run>/<n>``."""
 
@@ -63,12 +66,12 @@ class RGBD:
     def from_message(cls, frame: RGBDFrame) -> "RGBD":
         return cls(color_rgb=frame.color_rgb, depth_m=frame.depth_m, intrinsics=frame.intrinsics,
                    T_base_cam=frame.T_base_cam.matrix(), stamp_s=frame.stamp_s, camera=frame.camera,
-                   frame_id=frame.frame_id)
+                   source=frame.source, frame_id=frame.frame_id)
 
     def to_message(self) -> RGBDFrame:
         if self.T_base_cam is None:
             raise ValueError("a frame on the wire carries its camera pose; this one has none")
-        return RGBDFrame(frame_id=self.frame_id, camera=self.camera, stamp_s=self.stamp_s, intrinsics=self.intrinsics,
+        return RGBDFrame(frame_id=self.frame_id, camera=self.camera, source=self.source, stamp_s=self.stamp_s, intrinsics=self.intrinsics,
                          color_rgb=self.color_rgb, depth_m=self.depth_m,
                          T_base_cam=Pose.from_matrix(self.T_base_cam, FRAME_BASE, FRAME_CAMERA))
 

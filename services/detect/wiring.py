@@ -15,7 +15,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.grasp import MAX_OPENING_M, Grasp
 from schemas.vision import DetectReply, DetectRequest
 from services.common.config import ServiceConfig
-from services.common.frames import Fetch, FrameRing, FrameRingSettings, FrameSource, fetch_over
+from services.common.frames import Fetch, FrameRing, FrameRingSettings, FrameSource, FrameTrust, fetch_over
 from services.common.service import Service
 from services.core.arm import ArmDescription
 from services.detect.antipodal import AntipodalConfig, AntipodalDetector
@@ -33,6 +33,8 @@ class DetectConfig(ServiceConfig):
     """The arm whose workspace and reach the grasps must lie in (sec. 5.2)."""
     frame_ring: FrameRingSettings = FrameRingSettings(capacity=2)
     """[choice] One task asks for one frame (view 0); two allow a retry without a second fetch."""
+    frame_trust: FrameTrust = Field(default_factory=FrameTrust)
+    """Which frames are believed: their source and their age (services/common/frames.py)."""
     frame_fetch_timeout_s: float = Field(10.0, gt=0)
     """Longest the service waits for a frame from the vision service's ring (s)."""
 
@@ -51,7 +53,7 @@ class Detect:
     def from_config(cls, config: DetectConfig, fetch: Fetch | None = None) -> "Detect":
         """``fetch`` gets the frames this service lacks (by id); without one, only frames given in full work."""
         return cls(AntipodalDetector.from_config(config.detector), config.filter, config.arm,
-                   FrameSource(FrameRing(config.frame_ring), fetch))
+                   FrameSource(FrameRing(config.frame_ring), fetch, config.frame_trust))
 
     def grasps(self, request: DetectRequest) -> DetectReply:
         frame = RGBD.from_message(self.frames.resolve([request.frame])[0])

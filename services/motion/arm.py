@@ -25,7 +25,7 @@ from schemas.driver import ArmCommand, ArmCommandReply, ArmState, GripperCommand
 from schemas.errors import CallTimeout, HitlError, Stopped, Unavailable, Unsafe
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from services.common.client import call
-from services.core.arm import ArmDescription, at_pose
+from services.core.arm import ArmDescription, at_pose, pose_problem
 
 #: No arm state for this long while waiting on the arm: the driver or the link is gone (s).
 #: [choice] 50 periods of the 100 Hz state stream; the motion service's ``state_silence_s`` setting.
@@ -83,12 +83,10 @@ class ArmClient:
 
     def check_pose(self, T_base_gripper: np.ndarray) -> None:
         """Unsafe unless the arm description lets the gripper go to this pose."""
-        T = np.asarray(T_base_gripper, dtype=float)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise Unsafe("the pose is not a finite 4x4 transform")
-        problem = self.arm.position_problem(T[:3, 3])
+        problem = pose_problem(self.arm, T_base_gripper)   # the driver's own check, before anything moves
         if problem is not None:
-            raise Unsafe(problem, position_m=T[:3, 3].tolist())
+            T = np.asarray(T_base_gripper, dtype=float)
+            raise Unsafe(problem, position_m=T[:3, 3].tolist() if T.shape == (4, 4) else None)
 
     def move_to(self, T_base_gripper: np.ndarray, speed_mps: float, timeout_s: float, stop: threading.Event) -> ArmState:
         """Move in a straight line and wait until the pose is reached and the arm is still."""

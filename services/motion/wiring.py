@@ -6,6 +6,7 @@ own worker thread, so it cuts any operation short at once and brakes the arm.
 from __future__ import annotations
 
 import threading
+import time
 from contextlib import contextmanager
 from typing import Iterator
 
@@ -20,7 +21,8 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
                             TeleopInput, ViewRequest)
 from services.common.config import ServiceConfig
-from services.common.service import Service
+from services.common.frames import FrameTrust
+from services.common.service import Service, query_deadline
 from services.core.arm import ArmDescription
 from services.core.execution import execute_grasp
 from services.core.frames import RGBD
@@ -47,6 +49,8 @@ class MotionConfig(ServiceConfig):
     """The assisted velocity control (sec. 7.2): rates, speed limits, switches, input and deadman timeouts."""
     arm: ArmDescription = Field(default_factory=ArmDescription)
     """The arm: workspace, limits, and the heights, speeds and waits of grasp execution."""
+    frame_trust: FrameTrust = Field(default_factory=FrameTrust)
+    """Which frames the assisted control starts from: their source and age (services/common/frames.py)."""
     state_silence_s: float = Field(STATE_SILENCE_S, gt=0, le=10)
     """No arm state for this long while waiting on the arm: the driver or the link is gone."""
 
@@ -59,10 +63,11 @@ class Motion:
         self._busy = threading.Lock()
         self._stop = threading.Event()
         self._current: str | None = None
-        service.query(keys.MOTION_EXECUTE, self.execute)
-        service.query(keys.MOTION_VIEW, self.view)
+        # Arm-moving queries: a second one while one runs is busy at once (not queued to run later).
+        service.query(keys.MOTION_EXECUTE, self.execute, exclusive=True)
+        service.query(keys.MOTION_VIEW, self.view, exclusive=True)
         service.query(keys.MOTION_STOP, self.stop)
-        service.query(keys.MOTION_ASSIST, self.assist)
+        service.query(keys.MOTION_ASSIST, self.assist, exclusive=True)
         self._assist_state = service.publisher(keys.MOTION_ASSIST_STATE)
         self._session: AssistSession | None = None
         service.after_start(self._follow_arm)
@@ -95,9 +100,18 @@ class Motion:
     def _operation(self, name: str) -> Iterator[None]:
         """One arm-moving operation at a time; a stop request applies to the one running."""
         self._claim(name)
+        # The caller's deadline: once it stops waiting, the motion stops (nobody would hear the outcome).
+        deadline = query_deadline()
+        timer = None
+        if deadline is not None:
+            timer = threading.Timer(max(0.0, deadline - time.monotonic()), self._stop.set)
+            timer.daemon = True
+            timer.start()
         try:
             yield
         finally:
+            if timer is not None:
+                timer.cancel()
             self._release()
 
     def _claim(self, name: str) -> None:
@@ -131,6 +145,7 @@ class Motion:
 
     def assist(self, request: AssistRequest) -> AssistState:
         """Start the assisted velocity control on the selected point; runs until ``motion/stop``."""
+        self.config.frame_trust.check([request.frame])   # the target comes from this frame's depth
         frame = RGBD.from_message(request.frame)
         u, v = request.pixel_uv
         try:

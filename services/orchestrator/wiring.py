@@ -8,7 +8,8 @@ from schemas import keys
 from schemas.errors import Busy
 from schemas.orchestrator import CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest
 from services.common.config import ServiceConfig
-from services.common.service import Service
+from services.common.frames import FrameTrust
+from services.common.service import Service, query_deadline
 from services.orchestrator.remote import Remote
 from services.orchestrator.workflow import Timeouts, Workflow
 
@@ -16,6 +17,8 @@ from services.orchestrator.workflow import Timeouts, Workflow
 class OrchestratorConfig(ServiceConfig):
     timeouts: Timeouts = Field(default_factory=Timeouts)
     """Longest each stage of a task may take (s), e.g. ``--set timeouts.execute_s=120``."""
+    frame_trust: FrameTrust = Field(default_factory=FrameTrust)
+    """Which camera frames a task believes: their source and age (services/common/frames.py)."""
 
 
 class Orchestrator:
@@ -24,14 +27,15 @@ class Orchestrator:
         self.config = config
         self.workflow: Workflow | None = None
         self._events = service.publisher(keys.ORCHESTRATOR_EVENTS)
-        service.query(keys.ORCHESTRATOR_TASK, self.task)
+        service.query(keys.ORCHESTRATOR_TASK, self.task, exclusive=True)  # a second task: busy at once
         service.query(keys.ORCHESTRATOR_CONFIRM, self.confirm)
         service.query(keys.ORCHESTRATOR_CANCEL, self.cancel)
         service.after_start(self._connect)
         service.before_close(self._disconnect)
 
     def _connect(self, service: Service) -> None:
-        self.workflow = Workflow(Remote(service.session, self.config.robot), self._events.put, self.config.timeouts)
+        self.workflow = Workflow(Remote(service.session, self.config.robot), self._events.put, self.config.timeouts,
+                                 self.config.frame_trust)
 
     def _disconnect(self, service: Service) -> None:
         if self.workflow is not None:
@@ -41,7 +45,8 @@ class Orchestrator:
     def task(self, request: TaskRequest) -> TaskReply:
         if self.workflow.current is not None:
             raise Busy(f"task {self.workflow.current.task_id} is running", task_id=self.workflow.current.task_id)
-        return self.workflow.run(request)
+        # The caller's deadline: when it stops waiting, the task stops and the arm with it.
+        return self.workflow.run(request, deadline=query_deadline())
 
     def confirm(self, request: ConfirmRequest) -> ConfirmReply:
         self.workflow.confirm(request.task_id, request.accept)

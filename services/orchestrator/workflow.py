@@ -38,9 +38,10 @@ from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
 from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent
 from schemas.quality import CameraMask, RefineReply, RefineRequest
-from schemas.sensing import RGBDFrame
+from schemas.sensing import Intrinsics, RGBDFrame
 from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, SceneRequest, SegmentReply,
                             SegmentRequest)
+from services.common.frames import FrameTrust
 from services.orchestrator.remote import Remote
 
 
@@ -120,12 +121,23 @@ class Workflow:
 
     _ids = itertools.count(1)
 
-    def __init__(self, remote: Remote, publish: Callable[[WorkflowEvent], None], timeouts: Timeouts = Timeouts()) -> None:
+    def __init__(self, remote: Remote, publish: Callable[[WorkflowEvent], None], timeouts: Timeouts = Timeouts(),
+                 frame_trust: FrameTrust = FrameTrust()) -> None:
         self.remote = remote
+        self.frame_trust = frame_trust
         self.publish = publish
         self.timeouts = timeouts
         self.current: Task | None = None
+        self._intrinsics: Intrinsics | None = None
+        """The hand camera's, from its latest frame: the image a task's pixel must lie in."""
         remote.on_lost(self._service_lost)
+
+    def _camera_intrinsics(self, task: Task) -> Intrinsics:
+        """The hand camera's intrinsics; the first time, from one frame taken where the arm is."""
+        if self._intrinsics is None:
+            frame = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=1), self.timeouts.capture_s).frames[0]
+            self._intrinsics = frame.intrinsics
+        return self._intrinsics
 
     # -- plumbing ---------------------------------------------------------------------------
     def _call(self, task: Task, spec, request, timeout_s: float):
@@ -144,6 +156,17 @@ class Workflow:
                                    message=str(task.failure)))
         task.cancel.set()
         threading.Thread(target=self._stop_arm, daemon=True).start()
+
+    def _caller_gone(self, task: Task) -> None:
+        """From a timer thread: the task's caller stopped waiting. Nobody would see the outcome, so
+        the task ends now and the arm stops (issue 14: abandoned tasks once ran for minutes)."""
+        if self.current is not task or task.failure is not None:
+            return
+        task.failure = Stopped("the caller stopped waiting for the task (its timeout passed)", task_id=task.task_id)
+        self.publish(WorkflowEvent(task_id=task.task_id, stage="select", status="failed", path=task.path,
+                                   message=str(task.failure)))
+        task.cancel.set()
+        self._stop_arm()
 
     @contextmanager
     def _stage(self, task: Task, stage: Stage, **shown) -> Iterator[dict]:
@@ -165,16 +188,28 @@ class Workflow:
                                    path=task.path, name=task.name, **extra))
 
     # -- the task ---------------------------------------------------------------------------
-    def run(self, request: TaskRequest) -> TaskReply:
+    def run(self, request: TaskRequest, deadline: float | None = None) -> TaskReply:
+        """Run one task. A failure is raised as its typed error (the service answers it as an error
+        reply, never as an ok reply that carries an error); the arm is stopped first. ``deadline``
+        (``time.monotonic()``): when the caller stops waiting, the task stops as a cancel does."""
         task = Task(next(self._ids), request)
         self.current = task
+        timer = None
+        if deadline is not None:
+            timer = threading.Timer(max(0.0, deadline - time.monotonic()), self._caller_gone, args=(task,))
+            timer.daemon = True
+            timer.start()
         try:
             message = self._run(task)
             success = task.path == "b2" or message == "holding the object"
         except HitlError as exc:
             self._stop_arm()
-            success, message = False, str(exc)
+            exc.detail.setdefault("task_id", task.task_id)
+            exc.detail.setdefault("path", task.path)
+            raise
         finally:
+            if timer is not None:
+                timer.cancel()
             self.current = None
         return TaskReply(task_id=task.task_id, path=task.path, success=success, message=message, stages=task.stages,
                          name=task.name, initial=task.initial, refined=task.refined)
@@ -182,6 +217,8 @@ class Workflow:
     def _run(self, task: Task) -> str:
         request = task.request
         pixel = request.pixel_uv
+        if pixel is not None:   # before the scan: a pixel outside the image must not move the arm
+            check_pixel(pixel, self._camera_intrinsics(task))
         if request.assisted:
             views, burst, _ = self._scan(task, None)
             return self._assist(task, burst[0], pixel, "low autonomy mode chosen")
@@ -211,11 +248,16 @@ class Workflow:
                 self._call(task, keys.MOTION_VIEW, ViewRequest(index=0), self.timeouts.view_s)
                 burst = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=VOTING_FRAMES),
                                    self.timeouts.capture_s).frames
+                self.frame_trust.check(burst)   # the camera's own frames, recent: or no plan on them
+                self._intrinsics = burst[0].intrinsics
+                if task.request.pixel_uv is not None:   # the camera may have changed since the check
+                    check_pixel(task.request.pixel_uv, self._intrinsics)
                 if first_look is not None:
                     worker = threading.Thread(target=look, args=(burst,), daemon=True, name=f"first-look-{task.task_id}")
                     worker.start()
                 self._call(task, keys.MOTION_VIEW, ViewRequest(index=1), self.timeouts.view_s)
                 second = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=1), self.timeouts.capture_s).frames
+                self.frame_trust.check(second)
         except HitlError as exc:
             task.cancel.set()                    # the first look's calls end at once
             if worker is not None:
@@ -355,7 +397,7 @@ class Workflow:
         deadline = start + task.request.confirm_timeout_s
         while not task.answer.wait(0.05):
             if task.cancel.is_set():
-                raise Stopped("cancelled while waiting for confirmation")
+                raise task.failure or Stopped("cancelled while waiting for confirmation")
             if time.monotonic() > deadline:
                 raise Stopped(f"no confirmation within {task.request.confirm_timeout_s:g} s")
         task.record(Stage.CONFIRM, start, time.monotonic() - start)
@@ -391,6 +433,14 @@ class Workflow:
         task.cancel.set()
         self._stop_arm()
         return task.task_id
+
+
+def check_pixel(pixel: tuple[float, float], intrinsics: Intrinsics) -> None:
+    """BadRequest unless (u, v) lies in the image (u in [0, width), v in [0, height))."""
+    u, v = pixel
+    if not (0 <= u < intrinsics.width_px and 0 <= v < intrinsics.height_px):
+        raise BadRequest(f"pixel ({u:g}, {v:g}) is outside the {intrinsics.width_px}x{intrinsics.height_px} image "
+                         f"of view pose 0", field="pixel_uv", width_px=intrinsics.width_px, height_px=intrinsics.height_px)
 
 
 def ids(frames: list[RGBDFrame]) -> list[str]:

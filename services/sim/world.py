@@ -13,6 +13,7 @@ x closing, y along the finger width) = the frame of the ``hand`` body; camera op
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -21,8 +22,7 @@ import numpy as np
 
 from schemas.driver import ArmState
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
-from services.core.arm import ArmDescription
-from services.core.collision import gripper_boxes, lowest_point_m
+from services.core.arm import TABLE_TOP_Z_M, ArmDescription, pose_problem
 from services.core.gripper import GRIPPER, Gripper2F85
 from schemas.sensing import Intrinsics
 from services.core.frames import RGBD
@@ -30,10 +30,11 @@ from services.sim.camera import (BACKGROUND_ID, D435_COLOR_640x480, R_MJCAM_OPTI
                                  Renderer, T_gripper_cam_default, check_renderable)
 from services.sim.objects import Geom, MeshObject, ObjectSpec, make_object
 
-TABLE_TOP_Z_M = 0.0
 TABLE_CENTER_XY_M = (0.5, 0.0)
 TABLE_HALF_SIZE_M = (0.35, 0.5)       # [choice] a 0.7 x 1.0 m table in front of the arm
 CAMERA_NAME = "hand"
+#: The frames' source: the simulated world stands in for the camera driver (schemas.sensing.RGBDFrame).
+CAMERA_SOURCE = "camera"
 CAMERA_FPS = 30.0                     # [data sheet] D435 frame rate: the spacing of a capture burst
 TIMESTEP_S = 0.002                    # DESIGN.md: outcomes stable at 1 or 2 ms
 FINGER_KP = 1000.0                    # DESIGN.md: position actuator gain that grasped well
@@ -507,21 +508,10 @@ class SimWorld:
 
     def check_pose(self, T_base_gripper: np.ndarray) -> np.ndarray:
         """The pose as a float 4x4 if the gripper may go there, else CommandError saying why."""
-        T = np.asarray(T_base_gripper, dtype=np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise CommandError(f"T_base_gripper must be a finite 4x4 matrix, got shape {T.shape}")
-        R = T[:3, :3]
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0 or \
-                not np.allclose(T[3], [0, 0, 0, 1]):
-            raise CommandError("T_base_gripper is not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
-        lim, p = self.arm, T[:3, 3]
-        problem = lim.position_problem(p)
+        problem = pose_problem(self.arm, T_base_gripper, self.gripper_geometry, TABLE_TOP_Z_M)
         if problem is not None:
             raise CommandError(problem)
-        lowest = float(lowest_point_m(T, gripper_boxes(gripper=self.gripper_geometry), offset_m=-TABLE_TOP_Z_M)[0])
-        if lowest < lim.table_clearance_m:
-            raise CommandError(f"the gripper would reach {lowest:.4f} m below the table top")
-        return T
+        return np.asarray(T_base_gripper, dtype=np.float64)
 
     # --- gripper commands ---------------------------------------------------------------------
     def gripper(self, command: str | float, force_n: float | None = None) -> None:
@@ -682,8 +672,8 @@ class SimWorld:
                 self.step(1 / CAMERA_FPS)
             rgb, depth, ids, luma = self.render_clean()
             frames.append(RGBD(color_rgb=rgb, depth_m=self.noise.apply(self._sensor_rng, depth, ids, luma),
-                               intrinsics=self.intrinsics, T_base_cam=self.T_base_cam(), stamp_s=self.time_s,
-                               camera=CAMERA_NAME))
+                               intrinsics=self.intrinsics, T_base_cam=self.T_base_cam(), stamp_s=time.time(),
+                               camera=CAMERA_NAME, source=CAMERA_SOURCE))
             instance_ids.append(ids)
         return frames, instance_ids
 

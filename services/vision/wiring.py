@@ -24,7 +24,7 @@ from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, SceneRepl
                             SegmentRequest)
 from services.common.client import call
 from services.common.config import ServiceConfig
-from services.common.frames import FrameRing, FrameRingSettings, FrameSource, camera_of, fetch_over
+from services.common.frames import FrameRing, FrameRingSettings, FrameSource, FrameTrust, camera_of, fetch_over
 from services.common.service import Service
 from services.core.frames import RGBD
 from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views
@@ -115,6 +115,8 @@ class VisionConfig(ServiceConfig):
 
     frame_ring: FrameRingSettings = FrameRingSettings()
     """Recent frames kept by id (those the requests carried or named)."""
+    frame_trust: FrameTrust = Field(default_factory=FrameTrust)
+    """Which frames are believed: their source and their age (services/common/frames.py)."""
 
     @field_validator("segmenter")
     @classmethod
@@ -139,7 +141,8 @@ class Vision:
         self.segmenter = config.make_segmenter()
         self.graspable = list(config.graspable) if config.graspable is not None else list(self.segmenter.classes)
         self.objects = ObjectDatabase(config.object_db, accept=config.locate)
-        self.frames = FrameSource(FrameRing(config.frame_ring), fetch_over(service, camera_of, config.capture_timeout_s))
+        self.frames = FrameSource(FrameRing(config.frame_ring), fetch_over(service, camera_of, config.capture_timeout_s),
+                                  config.frame_trust)
         self.views = ViewCache()
         service.query(keys.VISION_SEGMENT, self.segment)
         service.query(keys.VISION_SCENE, self.scene)
@@ -153,6 +156,7 @@ class Vision:
             return self.frames.resolve(given)
         burst = call(self.service.session, keys.camera_capture().key(self.config.robot),
                      CaptureRequest(n_frames=n_frames), RGBDBurst, self.config.capture_timeout_s).frames
+        self.frames.trust.check(burst)
         self.frames.ring.put(burst)
         return burst
 

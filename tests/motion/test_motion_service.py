@@ -64,6 +64,31 @@ def test_unsafe_grasp_is_refused_before_moving(motion, sim):
     assert np.allclose(before.T_base_gripper.position_m, after.T_base_gripper.position_m, atol=1e-3)
 
 
+def test_a_grasp_below_the_table_is_refused_before_any_motion(motion, sim):
+    """Issue 14: a top-down grasp at z = 0 once drove the arm 0.47 m to the pre-grasp first; every
+    waypoint is now checked (workspace, table) before the first command goes to the arm."""
+    from tests.sim.test_sim_service import StateLog
+
+    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])   # approach straight down
+    T[:3, 3] = (0.5, 0.0, 0.0)
+    log = StateLog(sim)
+    try:
+        log.wait_until(lambda s: True, 5)
+        with pytest.raises(RemoteError) as err:
+            call(sim, keys.MOTION_EXECUTE.key("demo"), ExecuteRequest(grasp=grasp_message(T)), ExecuteReply, 10)
+        n = len(log.states)
+        log.wait_until(lambda s: len(log.states) > n + 5, 5)   # states from after the refusal too
+        states = list(log.states)
+    finally:
+        log.close()
+    assert err.value.code == ErrorCode.UNSAFE and "below the table" in err.value.message
+    start = np.array(states[0].T_base_gripper.position_m)
+    travel = max(np.linalg.norm(np.array(s.T_base_gripper.position_m) - start) for s in states)
+    assert travel < 1e-3 and not any(s.moving for s in states), f"the arm moved {travel:.4f} m"
+
+
 def test_stop_cuts_an_execution_short(motion, sim):
     T = reset_centered(sim, "box_long")
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)

@@ -13,6 +13,7 @@ import pytest
 
 from schemas import codec, keys
 from schemas.driver import ArmState
+from schemas.errors import ErrorCode, RemoteError
 from schemas.motion import MotionStopReply, MotionStopRequest, ViewRequest
 from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
@@ -183,9 +184,11 @@ def test_a_named_object_that_is_not_where_the_user_points_is_grasped_as_unknown(
     assert reply.path == "a" and reply.success, reply.message
     assert [s.stage for s in reply.stages][:3] == ["scan", "locate", "detect"]
     # Without a pixel the task ends and says why; an unknown name too.
+    # A failure is a typed error reply, never an ok reply carrying an error (issue 14).
     for name, text in (("mug", "--at"), ("teapot", "no object 'teapot'")):
-        reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name=name, auto_confirm=True), TaskReply, 300)
-        assert not reply.success and text in reply.message, reply.message
+        with pytest.raises(RemoteError) as err:
+            call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name=name, auto_confirm=True), TaskReply, 300)
+        assert err.value.code == ErrorCode.NOT_FOUND and text in err.value.message, err.value
 
 
 def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(sim, detect):
@@ -194,8 +197,14 @@ def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(s
     events = Events(sim)
     arm = StateLog(sim)
     outcome = {}
-    worker = threading.Thread(target=lambda: outcome.update(reply=call(
-        sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)))
+    def task():
+        try:
+            outcome["reply"] = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True),
+                                    TaskReply, 300)
+        except RemoteError as exc:
+            outcome["error"] = exc
+
+    worker = threading.Thread(target=task)
     try:
         worker.start()
         arm.wait_until(lambda s: s.moving, 20)  # the scan is under way
@@ -211,7 +220,7 @@ def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(s
         stopped = arm.wait_until(lambda s: not s.moving, 3)
         assert stopped.mode == "idle"
         worker.join(30)
-        assert not outcome["reply"].success and "detect" in outcome["reply"].message
+        assert outcome["error"].code == ErrorCode.UNAVAILABLE and "detect" in outcome["error"].message
     finally:
         worker.join(30)
         events.close()

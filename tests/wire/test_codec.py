@@ -38,7 +38,7 @@ FRAME_COUNT = iter(range(10**6))
 
 
 def frame(h=48, w=64) -> RGBDFrame:
-    return RGBDFrame(frame_id=f"hand/test/{next(FRAME_COUNT):06d}", camera="hand", stamp_s=12.5,
+    return RGBDFrame(frame_id=f"hand/test/{next(FRAME_COUNT):06d}", camera="hand", source="camera", stamp_s=12.5,
                      intrinsics=Intrinsics(width_px=w, height_px=h, fx_px=60.0, fy_px=60.0, cx_px=w / 2, cy_px=h / 2),
                      color_rgb=RNG.integers(0, 255, (h, w, 3), dtype=np.uint8),
                      depth_m=RNG.uniform(0, 2, (h, w)).astype(np.float32), T_base_cam=pose(FRAME_BASE, FRAME_CAMERA))

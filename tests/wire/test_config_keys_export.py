@@ -152,8 +152,8 @@ def test_exported_json_schemas_are_up_to_date():
 
 def test_exported_schema_describes_the_envelope_and_arrays():
     cloud = json.loads((export.EXPORT_DIR / "PointCloud.json").read_text())
-    assert cloud["properties"]["schema"] == {"const": "hitl.PointCloud"}
-    assert cloud["properties"]["version"] == {"const": 1}
+    assert cloud["properties"]["schema"] == {"type": "string", "const": "hitl.PointCloud"}
+    assert cloud["properties"]["version"] == {"type": "integer", "const": 1}  # not 1.0, not true
     points = cloud["properties"]["body"]["properties"]["points_m"]
     assert points["properties"]["dtype"] == {"const": "float32"}
     assert points["x-ndarray"] == {"dtype": "float32", "shape": [None, 3]}

@@ -2,12 +2,14 @@
 real router, counting the frames and bytes that reach the GPU box's services (vision, detect)."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
 from schemas import keys
 from schemas.driver import ArmState, CaptureRequest, FramesRequest, RGBDBurst
-from schemas.errors import ErrorCode, NotFound, RemoteError
+from schemas.errors import ErrorCode, NotFound, RemoteError, Stopped
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, Pose
 from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskRequest, WorkflowEvent
@@ -32,7 +34,7 @@ FRAME_BYTES = 640 * 480 * (3 + 4)
 
 
 def frame(frame_id: str) -> RGBDFrame:
-    return RGBDFrame(frame_id=frame_id, camera="hand", stamp_s=1.0,
+    return RGBDFrame(frame_id=frame_id, camera="hand", source="camera", stamp_s=time.time(),
                      intrinsics=Intrinsics(width_px=8, height_px=6, fx_px=5.0, fy_px=5.0, cx_px=4.0, cy_px=3.0),
                      color_rgb=np.zeros((6, 8, 3), np.uint8), depth_m=np.ones((6, 8), np.float32),
                      T_base_cam=Pose(parent=FRAME_BASE, child=FRAME_CAMERA, position_m=(0, 0, 1),
@@ -92,18 +94,20 @@ def test_one_task_sends_each_frame_to_the_gpu_box_once(machines, sim):
     remote = Remote(sim, "demo")
     try:
         assert not remote.watch.wait_for(set(REQUIRED_SERVICES), 20)
-        # No confirmation comes: the task stops at the confirm stage, after fusion and refinement.
-        reply = Workflow(remote, events.append).run(TaskRequest(pixel_uv=pixel, confirm_timeout_s=0.05))
+        # No confirmation comes: the task stops at the confirm stage, after fusion and refinement
+        # (a typed error, issue 14).
+        with pytest.raises(Stopped, match="no confirmation") as stopped:
+            Workflow(remote, events.append).run(TaskRequest(pixel_uv=pixel, confirm_timeout_s=0.05))
     finally:
         remote.close()
-    assert reply.path in ("a", "b1"), reply.message
-    assert "no confirmation" in reply.message
+    reply = stopped.value.detail
+    assert reply["path"] in ("a", "b1"), stopped.value
     stages = {e.stage for e in events if e.status == "done"}
     assert {"scan", "detect", "prepare", "fuse", "refine"} <= stages, stages
 
     # View 0 and view 1 (path a), or the 5-frame burst and view 1 (b1, segmentation voted over the
     # burst): each came from the camera once, to vision, and detect had view 0 from vision's ring.
-    needed = 2 if reply.path == "a" else 6
+    needed = 2 if reply["path"] == "a" else 6
     assert vision.frames.fetched == needed
     assert services["vision"].bytes_out[keys.VISION_FRAMES.key("demo")] > FRAME_BYTES   # view 0, to detect
     # No request to the GPU box carried a frame: ids, pixels and (on b1) the voted mask only.
@@ -126,3 +130,43 @@ def test_an_unknown_frame_id_is_not_found_naming_it(machines, sim):
     assert [f.frame_id for f in again.frames] == [f.frame_id for f in burst.frames]
     assert len({f.frame_id for f in burst.frames}) == 2
     np.testing.assert_array_equal(again.frames[1].depth_m, burst.frames[1].depth_m)
+
+
+# -- frames carry their source and stamp, and consumers check them (issue 14, item 3) ------------
+def test_frame_trust_refuses_foreign_stale_and_future_frames():
+    from schemas.errors import BadRequest
+    from services.common.frames import FrameTrust
+
+    trust = FrameTrust(max_age_s=10.0)
+    fresh = frame("hand/r/fresh")
+    assert trust.problem(fresh) is None
+    for bad, why in ((fresh.model_copy(update={"source": "evil"}), "comes from 'evil'"),
+                     (fresh.model_copy(update={"stamp_s": time.time() - 60}), "s old"),
+                     (fresh.model_copy(update={"stamp_s": time.time() + 60}), "in the future")):
+        assert why in trust.problem(bad)
+        with pytest.raises(BadRequest, match=why):
+            FrameSource(FrameRing(), trust=trust).resolve([bad])
+    # A frame kept in a ring ages there: refused once too old, though it was fine when it came.
+    source = FrameSource(FrameRing(), trust=trust)
+    source.resolve([fresh])
+    assert source.resolve(["hand/r/fresh"])[0] is fresh
+    source.trust = FrameTrust(max_age_s=1e-6)
+    with pytest.raises(BadRequest, match="s old"):
+        source.resolve(["hand/r/fresh"])
+
+
+def test_vision_detect_and_motion_refuse_a_frame_from_an_unexpected_source_or_too_old(machines, sim):
+    burst = call(sim, keys.camera_capture().key("demo"), CaptureRequest(n_frames=1), RGBDBurst, 30)
+    real = burst.frames[0]
+    assert real.source == "camera" and abs(time.time() - real.stamp_s) < 30   # the driver stamps its frames
+    forged = real.model_copy(update={"source": "evil", "frame_id": "hand/forged/000001"})
+    stale = real.model_copy(update={"stamp_s": real.stamp_s - 3600, "frame_id": "hand/stale/000001"})
+    from schemas.motion import AssistRequest, AssistState
+    for bad, why in ((forged, "comes from 'evil'"), (stale, "s old")):
+        for key, request, reply_type in (
+                (keys.DETECT_GRASPS.key("demo"), DetectRequest(frame=bad, pixel_uv=(320, 240)), DetectReply),
+                (keys.VISION_SCENE.key("demo"), SceneRequest(views=[bad], pixel_uv=(320, 240)), SceneReply),
+                (keys.MOTION_ASSIST.key("demo"), AssistRequest(frame=bad, pixel_uv=(320, 240)), AssistState)):
+            with pytest.raises(RemoteError) as error:
+                call(sim, key, request, reply_type, 30)
+            assert error.value.code == ErrorCode.BAD_REQUEST and why in error.value.message, (key, error.value)

@@ -221,3 +221,49 @@ def test_error_replies_are_bounded_whatever_the_input(service, session):
     with pytest.raises(RemoteError) as err:  # a handler's own error with a huge detail is cut too
         call(session, ECHO.key("demo"), PointCloud(frame="nowhere", points_m=np.zeros((1, 3), np.float32)), PointCloud)
     assert err.value.code == ErrorCode.BAD_REQUEST
+
+
+def test_a_query_whose_caller_gave_up_is_not_run(router, session):
+    """The caller's deadline travels with the query (schemas/codec.py): one that arrives, or waits
+    in the queue, past it is answered `timeout` and its handler never runs."""
+    ran = []
+    svc = Service("testsvc", ServiceConfig(), client_of(router))
+    svc.query(ECHO, lambda c: ran.append(c) or c)
+    with running(svc, session):
+        late = codec.deadline_attachment(2.0, sent_unix_s=time.time() - 10.0)
+        replies = list(session.get(ECHO.key("demo"), payload=codec.encode(cloud()), attachment=late, timeout=5.0))
+        assert len(replies) == 1 and replies[0].err is not None
+        assert codec.decode(replies[0].err.payload.to_bytes(), ErrorReply).code == ErrorCode.TIMEOUT
+        assert not ran
+        assert call(session, ECHO.key("demo"), cloud(), PointCloud).frame == "base" and len(ran) == 1
+
+
+def test_an_exclusive_query_answers_busy_at_once_while_one_runs(router, session):
+    import threading
+    release = threading.Event()
+    started = threading.Event()
+    seen_deadline = []
+
+    def hold(c: PointCloud) -> PointCloud:
+        from services.common.service import query_deadline
+        seen_deadline.append(query_deadline())
+        started.set()
+        release.wait(10)
+        return c
+
+    svc = Service("testsvc", ServiceConfig(), client_of(router))
+    svc.query(SLOW, hold, exclusive=True)
+    with running(svc, session):
+        first: dict = {}
+        worker = threading.Thread(target=lambda: first.update(reply=call(session, SLOW.key("demo"), cloud(), PointCloud, 8.0)))
+        worker.start()
+        assert started.wait(5)
+        t0 = time.monotonic()
+        with pytest.raises(RemoteError) as err:
+            call(session, SLOW.key("demo"), cloud(), PointCloud, 8.0)
+        assert err.value.code == ErrorCode.BUSY and time.monotonic() - t0 < 2.0  # at once, not after the first
+        release.set()
+        worker.join(10)
+        assert first["reply"].frame == "base"
+        assert seen_deadline[0] is not None and 0 < seen_deadline[0] - time.monotonic() < 8.0
+        assert call(session, SLOW.key("demo"), cloud(), PointCloud, 8.0).frame == "base"  # free again at once

@@ -156,7 +156,7 @@ def working_frame(frame: RGBD, width_px: int) -> RGBD:
                             cx_px=(k.cx_px + 0.5) * sx - 0.5, cy_px=(k.cy_px + 0.5) * sy - 0.5)
     return RGBD(color_rgb=cv2.resize(frame.color_rgb, size, interpolation=cv2.INTER_AREA),
                 depth_m=cv2.resize(frame.depth_m.astype(np.float32), size, interpolation=cv2.INTER_NEAREST),
-                intrinsics=intrinsics, T_base_cam=frame.T_base_cam, stamp_s=frame.stamp_s, camera=frame.camera,
+                intrinsics=intrinsics, T_base_cam=frame.T_base_cam, stamp_s=frame.stamp_s, camera=frame.camera, source=frame.source,
                 frame_id=frame.frame_id)
 
 
@@ -168,7 +168,7 @@ def crop_frame(frame: RGBD, rows: slice, cols: slice) -> RGBD:
     intrinsics = Intrinsics(width_px=depth.shape[1], height_px=depth.shape[0], fx_px=k.fx_px, fy_px=k.fy_px,
                             cx_px=k.cx_px - c0, cy_px=k.cy_px - r0)
     return RGBD(color_rgb=frame.color_rgb[rows, cols], depth_m=depth, intrinsics=intrinsics,
-                T_base_cam=frame.T_base_cam, stamp_s=frame.stamp_s, camera=frame.camera, frame_id=frame.frame_id)
+                T_base_cam=frame.T_base_cam, stamp_s=frame.stamp_s, camera=frame.camera, source=frame.source, frame_id=frame.frame_id)
 
 
 def full_size_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
