@@ -25,7 +25,7 @@ import argparse
 import json
 import os
 import random
-import struct
+import signal
 import subprocess
 import sys
 import threading
@@ -43,7 +43,7 @@ from hypothesis import strategies as st
 from bench.common import RESULTS_DIR, machine_facts
 from schemas import codec, keys
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, Stop
-from schemas.errors import ErrorCode, ErrorReply
+from schemas.errors import ErrorReply
 from schemas.export import EXPORT_DIR, file_name
 from schemas.keys import QuerySpec
 from services.common.client import call
@@ -56,7 +56,8 @@ from services.orchestrator.demo import demo_processes, stop_processes
 MOVING = {"arm/command", "motion/execute", "motion/view", "motion/assist", "orchestrator/task"}
 #: [choice] Longest wait for one reply (s): a valid segmentation or task takes seconds on 2 busy cores.
 TIMEOUT_S = {"orchestrator/task": 60.0, "vision/segment": 30.0, "vision/locate": 30.0, "vision/scene": 30.0,
-             "detect/grasps": 30.0, "refine/grasp": 30.0, "motion/execute": 60.0, "motion/view": 60.0}
+             "detect/grasps": 30.0, "refine/grasp": 30.0, "motion/execute": 60.0, "motion/view": 60.0,
+             "camera/hand/capture": 60.0, "sim/reset": 60.0}
 DEFAULT_TIMEOUT_S = 15.0
 #: Travel of the gripper (m) that counts as arm motion.
 MOTION_EPS_M = 1e-3
@@ -255,23 +256,25 @@ class ArmWatch:
 
 
 # -- the run ------------------------------------------------------------------------------------------
-def send(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) -> str:
-    """One raw query; its outcome: ``ok``, an error code, ``no_reply`` or ``hang``."""
+def send(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) -> tuple[str, str, int]:
+    """One raw query: its outcome (``ok``, an error code, ``no_reply`` or ``hang``), the error's
+    message, and the size of the reply."""
     start = time.monotonic()
     replies = list(session.get(key, payload=payload, timeout=timeout_s,
                                attachment=codec.deadline_attachment(timeout_s)))
     if not replies:
-        return "hang" if time.monotonic() - start >= 0.9 * timeout_s else "no_reply"
+        return ("hang" if time.monotonic() - start >= 0.9 * timeout_s else "no_reply"), "", 0
     reply = replies[0]
     if reply.ok is not None:
-        return "ok"
+        return "ok", "", len(reply.ok.payload)
     raw = reply.err.payload.to_bytes()
     if raw == b"Timeout":
-        return "hang"
+        return "hang", "", len(raw)
     try:
-        return codec.decode(raw, ErrorReply).code.value
+        error = codec.decode(raw, ErrorReply)
+        return error.code.value, error.message[:300], len(raw)
     except Exception:
-        return "untyped_error"
+        return "untyped_error", raw[:300].decode("utf-8", "replace"), len(raw)
 
 
 def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, seed: int, alive) -> dict:
@@ -282,18 +285,21 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
     outcomes: Counter[str] = Counter()
     problems: list[dict] = []
     seeds: list[bytes] = [codec.encode(spec.request.model_validate({}))] if _defaults_ok(spec) else []
-    largest_error = 0
     started = time.monotonic()
+    largest_error = [0]
 
     def one(payload: bytes, how: str) -> None:
-        nonlocal largest_error
         arm.mark()
-        outcome = send(session, key, payload, timeout_s)
+        outcome, message, size = send(session, key, payload, timeout_s)
         outcomes[outcome] += 1
+        if outcome != "ok":
+            largest_error[0] = max(largest_error[0], size)
         if outcome != "ok" and arm.moved:
-            problems.append({"kind": "arm_motion", "how": how, "outcome": outcome, "payload_head": payload[:80].hex()})
+            problems.append({"kind": "arm_motion", "how": how, "outcome": outcome, "message": message,
+                             "payload_head": payload[:80].hex()})
         if outcome in ("internal", "hang", "no_reply", "untyped_error"):
-            problems.append({"kind": outcome, "how": how, "payload_head": payload[:200].hex(), "bytes": len(payload)})
+            problems.append({"kind": outcome, "how": how, "message": message, "payload_head": payload[:200].hex(),
+                             "bytes": len(payload)})
         if outcome == "ok" and name in MOVING:
             arm.settle(session)
         if outcome == "no_reply" and not alive():
@@ -317,8 +323,8 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
         one(mutate(base, rng), "mutation")
         tried += 1
     return {"key": name, "inputs": tried, "schema_driven": min(n_schema, tried), "outcomes": dict(outcomes),
-            "problems": problems[:20], "n_problems": len(problems), "seconds": round(time.monotonic() - started, 1),
-            "largest_error_bytes": largest_error}
+            "problems": problems[:20], "n_problems": len(problems),
+            "n_arm_motion": sum(p["kind"] == "arm_motion" for p in problems), "largest_error_reply_bytes": largest_error[0], "seconds": round(time.monotonic() - started, 1)}
 
 
 def _defaults_ok(spec: QuerySpec) -> bool:
@@ -341,6 +347,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = [s for s in keys.QUERIES if not args.keys or f"{s.service}/{s.name}" in args.keys.split(",")]
     processes = demo_processes()
     started = time.monotonic()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))   # so the services it started are stopped too
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
         procs = {name: subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", "log_level=error"],
@@ -362,28 +369,34 @@ def main(argv: list[str] | None = None) -> int:
                     results.append(result)
                     print(f"{result['key']:<22} {result['inputs']:>6} inputs {result['seconds']:>7.1f} s  "
                           f"problems {result['n_problems']}  {result['outcomes']}", flush=True)
+                    write(args, n, results, started, None, partial=True)   # a long run leaves what it did
                 arm.close()
                 still = alive()
                 watch.close()
         finally:
             stop_processes(procs.values())
-    totals = Counter()
-    for r in results:
-        totals.update(r["outcomes"])
-    kinds = Counter(p["kind"] for r in results for p in r["problems"])
-    doc = {"machine": machine_facts(), "inputs_per_key": n, "keys": len(results), "seed": args.seed,
-           "inputs": sum(r["inputs"] for r in results), "seconds": round(time.monotonic() - started, 1),
-           "crashes": sum(r["outcomes"].get(k, 0) for r in results for k in ("internal", "no_reply", "untyped_error")),
-           "hangs": sum(r["outcomes"].get("hang", 0) for r in results),
-           "arm_motion_on_refusal": kinds.get("arm_motion", 0), "services_alive": still, "outcomes": dict(totals),
-           "command": "python -m bench.fuzz" + (" --quick" if args.quick else "") + (f" --n {args.n}" if args.n else ""),
-           "per_key": results}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(doc, indent=2) + "\n")
+    doc = write(args, n, results, started, still)
     print(f"{doc['inputs']} inputs over {doc['keys']} keys in {doc['seconds']:.0f} s: {doc['crashes']} crashes, "
           f"{doc['hangs']} hangs, {doc['arm_motion_on_refusal']} arm motions on refusal, services alive: {still}")
     ok = doc["crashes"] == 0 and doc["hangs"] == 0 and doc["arm_motion_on_refusal"] == 0 and still
     return 0 if ok else 1
+
+
+def write(args: argparse.Namespace, n: int, results: list[dict], started: float, still: bool | None,
+          partial: bool = False) -> dict:
+    totals: Counter[str] = Counter()
+    for r in results:
+        totals.update(r["outcomes"])
+    doc = {"machine": machine_facts(), "inputs_per_key": n, "keys": len(results), "seed": args.seed,
+           "inputs": sum(r["inputs"] for r in results), "seconds": round(time.monotonic() - started, 1),
+           "crashes": sum(r["outcomes"].get(k, 0) for r in results for k in ("internal", "no_reply", "untyped_error")),
+           "hangs": sum(r["outcomes"].get("hang", 0) for r in results),
+           "arm_motion_on_refusal": sum(r["n_arm_motion"] for r in results), "services_alive": still, "outcomes": dict(totals),
+           "command": "python -m bench.fuzz" + (" --quick" if args.quick else "") + (f" --n {args.n}" if args.n else ""),
+           "partial": partial, "per_key": results}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=2) + "\n")
+    return doc
 
 
 if __name__ == "__main__":
