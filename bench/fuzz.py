@@ -54,6 +54,10 @@ from services.orchestrator.demo import demo_processes, stop_processes
 
 #: Keys whose accepted requests move the arm (the arm is stopped and settled after each).
 MOVING = {"arm/command", "motion/execute", "motion/view", "motion/assist", "orchestrator/task"}
+#: Error codes that refuse a request: the arm must not have moved for one of these (a request that
+#: was accepted, moved the arm and then failed, e.g. `unavailable` when the arm's state went quiet,
+#: is counted apart as "moved then failed").
+REFUSALS = {"bad_request", "unsafe", "not_found", "busy"}
 #: [choice] Longest wait for one reply (s): a valid segmentation or task takes seconds on 2 busy cores.
 TIMEOUT_S = {"orchestrator/task": 60.0, "vision/segment": 30.0, "vision/locate": 30.0, "vision/scene": 30.0,
              "detect/grasps": 30.0, "refine/grasp": 30.0, "motion/execute": 60.0, "motion/view": 60.0,
@@ -287,6 +291,7 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
     seeds: list[bytes] = [codec.encode(spec.request.model_validate({}))] if _defaults_ok(spec) else []
     started = time.monotonic()
     largest_error = [0]
+    moved_then_failed: list[dict] = []
 
     def one(payload: bytes, how: str) -> None:
         arm.mark()
@@ -294,13 +299,15 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
         outcomes[outcome] += 1
         if outcome != "ok":
             largest_error[0] = max(largest_error[0], size)
-        if outcome != "ok" and arm.moved:
+        if outcome in REFUSALS and arm.moved:
             problems.append({"kind": "arm_motion", "how": how, "outcome": outcome, "message": message,
                              "payload_head": payload[:80].hex()})
+        elif outcome != "ok" and arm.moved:   # accepted, moved, then failed (e.g. the arm's state went quiet)
+            moved_then_failed.append({"outcome": outcome, "message": message})
         if outcome in ("internal", "hang", "no_reply", "untyped_error"):
             problems.append({"kind": outcome, "how": how, "message": message, "payload_head": payload[:200].hex(),
                              "bytes": len(payload)})
-        if outcome == "ok" and name in MOVING:
+        if name in MOVING and (outcome == "ok" or arm.moved):
             arm.settle(session)
         if outcome == "no_reply" and not alive():
             problems.append({"kind": "service_died", "how": how})
@@ -324,7 +331,8 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
         tried += 1
     return {"key": name, "inputs": tried, "schema_driven": min(n_schema, tried), "outcomes": dict(outcomes),
             "problems": problems[:20], "n_problems": len(problems),
-            "n_arm_motion": sum(p["kind"] == "arm_motion" for p in problems), "largest_error_reply_bytes": largest_error[0], "seconds": round(time.monotonic() - started, 1)}
+            "n_arm_motion": sum(p["kind"] == "arm_motion" for p in problems),
+            "moved_then_failed": moved_then_failed[:10], "n_moved_then_failed": len(moved_then_failed), "largest_error_reply_bytes": largest_error[0], "seconds": round(time.monotonic() - started, 1)}
 
 
 def _defaults_ok(spec: QuerySpec) -> bool:

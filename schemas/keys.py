@@ -19,8 +19,8 @@ from schemas.base import Message
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, FramesRequest, RGBDBurst
 from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
                                   WorkflowEvent)
-from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
-                            SegmentReply, SegmentRequest)
+from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, ObjectsReply, ObjectsRequest,
+                            SceneReply, SceneRequest, SegmentReply, SegmentRequest)
 from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
                             TeleopInput, ViewRequest)
 from schemas.quality import QualityReply, QualityRequest, RefineReply, RefineRequest
@@ -126,6 +126,8 @@ VISION_FRAMES = QuerySpec("vision", "frames", FramesRequest, RGBDBurst,
                           "frames by id from the vision service's ring, fetched from the camera once (for detect)")
 VISION_LOCATE = QuerySpec("vision", "locate", LocateRequest, LocateReply,
                           "a named known object's pose, fitness and stored grasps by point-pair features (sec. 4.3)")
+VISION_OBJECTS = QuerySpec("vision", "objects", ObjectsRequest, ObjectsReply,
+                           "the names of the known-object database (a task's name is checked before the arm moves)")
 DETECT_GRASPS = QuerySpec("detect", "grasps", DetectRequest, DetectReply,
                           "initial grasps near a pixel, best per direction category (ch. 5)")
 ORCHESTRATOR_TASK = QuerySpec("orchestrator", "task", TaskRequest, TaskReply,
@@ -154,7 +156,7 @@ SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTr
 
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
-    VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, VISION_FRAMES, DETECT_GRASPS, QUALITY, REFINE_GRASP,
+    VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, VISION_FRAMES, VISION_OBJECTS, DETECT_GRASPS, QUALITY, REFINE_GRASP,
     ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), camera_frames_by_id(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.

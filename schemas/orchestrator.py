@@ -26,7 +26,7 @@ class TaskRequest(Message):
 
     pixel_uv: PixelUV | None = Field(None, strict=False)
     """The object at this pixel of view pose 0's image; with ``object_name``, which instance it is."""
-    object_name: str | None = Field(None, max_length=64)
+    object_name: str | None = Field(None, min_length=1, max_length=64)
     """A known object of the vision service's database (the known-object path)."""
     auto_confirm: bool = False
     """Execute the refined grasp without asking (``hitl pick --yes``)."""

@@ -92,6 +92,21 @@ class LocateRequest(Message):
     tries the segmented instances of the right size and keeps the one the model explains best."""
 
 
+class ObjectsRequest(Message):
+    """The names of the known-object database (so that a task for a name is checked before the arm moves)."""
+
+    schema_name = "hitl.ObjectsRequest"
+    schema_version = 1
+
+
+class ObjectsReply(Message):
+    schema_name = "hitl.ObjectsReply"
+    schema_version = 1
+
+    names: list[str] = Field(max_length=10_000)
+    """Every object of the vision service's database, sorted."""
+
+
 class LocateReply(Message):
     schema_name = "hitl.LocateReply"
     schema_version = 1

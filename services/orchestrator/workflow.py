@@ -39,8 +39,8 @@ from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, Sta
 from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent
 from schemas.quality import CameraMask, RefineReply, RefineRequest
 from schemas.sensing import Intrinsics, RGBDFrame
-from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, SceneRequest, SegmentReply,
-                            SegmentRequest)
+from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, ObjectsRequest, SceneRequest,
+                            SegmentReply, SegmentRequest)
 from services.common.frames import FrameTrust
 from services.orchestrator.remote import Remote
 
@@ -219,6 +219,11 @@ class Workflow:
         pixel = request.pixel_uv
         if pixel is not None:   # before the scan: a pixel outside the image must not move the arm
             check_pixel(pixel, self._camera_intrinsics(task))
+        if request.object_name is not None:   # ... nor a name the object database does not hold
+            known = self._call(task, keys.VISION_OBJECTS, ObjectsRequest(), self.timeouts.locate_s).names
+            if request.object_name not in known:
+                raise NotFound(f"no object {request.object_name!r} in the vision service's object database "
+                               f"(known: {', '.join(known[:20]) or 'none'})", name=request.object_name)
         if request.assisted:
             views, burst, _ = self._scan(task, None)
             return self._assist(task, burst[0], pixel, "low autonomy mode chosen")

@@ -20,7 +20,7 @@ from schemas.errors import BadRequest, NotFound
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
 from schemas.sensing import FrameOrId, PointCloud, RGBDFrame
-from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, SceneReply, SceneRequest, SegmentReply,
+from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, ObjectsReply, SceneReply, SceneRequest, SegmentReply,
                             SegmentRequest)
 from services.common.client import call
 from services.common.config import ServiceConfig
@@ -147,6 +147,7 @@ class Vision:
         service.query(keys.VISION_SEGMENT, self.segment)
         service.query(keys.VISION_SCENE, self.scene)
         service.query(keys.VISION_LOCATE, self.locate)
+        service.query(keys.VISION_OBJECTS, lambda _: ObjectsReply(names=sorted(self.objects.names())))
         service.query(keys.VISION_FRAMES, self.frames.answer)
 
     def _burst(self, given: list[FrameOrId], n_frames: int) -> list[RGBDFrame]:

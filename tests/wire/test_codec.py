@@ -21,8 +21,8 @@ from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, Conf
                                   WorkflowEvent)
 from schemas.quality import (CameraMask, CollisionBox, QualityReply, QualityRequest, QualitySummary, RefineReply,
                              RefineRequest, StagePose)
-from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, SceneReply, SceneRequest,
-                            SegmentReply, SegmentRequest)
+from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, ObjectsReply, ObjectsRequest,
+                            SceneReply, SceneRequest, SegmentReply, SegmentRequest)
 from schemas.service import Health, HealthRequest
 from schemas.sim import CardMotion, GroundTruth, GroundTruthRequest, ObjectTruth, SimObject, SimReset, SimScene
 
@@ -107,6 +107,8 @@ EXAMPLES = {
                                   scene=PointCloud(frame=FRAME_BASE, points_m=RNG.normal(size=(50, 3))),
                                   point_base=(0.5, 0.0, 0.02), alignment_residual_m=0.001),
     "hitl.LocateRequest": LocateRequest(name="mug", frames=[frame()], pixel_uv=(1.0, 1.0)),
+    "hitl.ObjectsRequest": ObjectsRequest(),
+    "hitl.ObjectsReply": ObjectsReply(names=["box_long", "mug"]),
     "hitl.LocateReply": LocateReply(found=True, T_base_obj=pose(FRAME_BASE, "object"), fitness=0.9, rmse_m=0.002,
                                     accepted=True, grasps=[Grasp(pose=pose(), width_m=0.05, score=0.9)]),
     "hitl.DetectRequest": DetectRequest(frame="hand/3f9a2c1d/000042", pixel_uv=(2.0, 3.0)),
