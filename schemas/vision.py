@@ -5,7 +5,7 @@ import numpy as np
 from pydantic import Field
 
 from schemas.arrays import Array
-from schemas.base import Message, Vector3
+from schemas.base import Message, PixelUV, Vector3
 from schemas.geometry import Pose
 from schemas.grasp import Grasp
 from schemas.sensing import FrameId, FrameOrId, PointCloud
@@ -14,7 +14,6 @@ from schemas.sensing import FrameId, FrameOrId, PointCloud
 VOTING_FRAMES = 5
 MAX_FRAMES = 10
 
-PixelUV = tuple[float, float]
 
 
 class SegmentRequest(Message):
@@ -91,6 +90,21 @@ class LocateRequest(Message):
     pixel_uv: PixelUV | None = Field(None, strict=False)
     """Where the user pointed in ``frames[0]``, to pick among several instances; None: the service
     tries the segmented instances of the right size and keeps the one the model explains best."""
+
+
+class ObjectsRequest(Message):
+    """The names of the known-object database (so that a task for a name is checked before the arm moves)."""
+
+    schema_name = "hitl.ObjectsRequest"
+    schema_version = 1
+
+
+class ObjectsReply(Message):
+    schema_name = "hitl.ObjectsReply"
+    schema_version = 1
+
+    names: list[str] = Field(max_length=10_000)
+    """Every object of the vision service's database, sorted."""
 
 
 class LocateReply(Message):
