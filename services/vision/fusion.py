@@ -7,7 +7,8 @@ frame for point cloud combination" (sec. 4.3, Fig. 4.9). Per view (usually the t
 poses of sec. 8.3.1):
 
   1. deproject the depth image and move it into B with the frame's ``T_base_cam``;
-  2. keep the points within ``crop_radius_m`` of the selected point (in B);
+  2. keep the points in a vertical column round the selected point (in B, z up): within
+     ``crop_radius_m`` of it horizontally, from ``crop_below_m`` under it to ``crop_radius_m`` over it;
   3. voxel-downsample (``voxel_m``), drop statistical outliers (the flying pixels at depth
      edges), estimate normals turned towards that view's camera (open3d).
 
@@ -40,6 +41,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from services.core.frames import RGBD
+from services.core.support import MAX_OBJECT_EXTENT_M
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,15 @@ class FusionParams:
     """[choice] Radius of the crop around the selected point. Sec. 4.3 keeps "the point cloud around the
     user-selected point and within the gripper's grasp region"; which region is the detector's to say,
     so the fused scene must hold every surface the gripper can meet: the pre-grasp distance of sec. 7.2
-    (0.1 m) plus half the 2F-85 stroke (0.0425 m), rounded up. Objects up to 30 cm across fit."""
+    (0.1 m) plus half the 2F-85 stroke (0.0425 m), rounded up. Objects up to 30 cm across fit. It is the
+    radius of a vertical column (see ``crop_below_m``), and how far the crop reaches above the point."""
+    crop_below_m: float = MAX_OBJECT_EXTENT_M + 0.02
+    """[choice] How far under the selected point the column reaches. The user clicks an object where
+    a view from above sees it, on its top, and the support under it must be in the fused cloud (the
+    object is cut from it, the refinement's clearance is measured from it): a ball of ``crop_radius_m``
+    lost the table under objects taller than 15 cm (issue 13's sec. 8.3 run: a cracker box and a chips
+    can, 21-24 cm, and a bottle). The tallest graspable object (``MAX_OBJECT_EXTENT_M``,
+    services/core/support.py), plus 2 cm for the table's noise band and a click a little below the top."""
     voxel_m: float = 0.002
     """[choice] Voxel of the fused cloud: the point spacing the refinement's bins assume (2 to 3 mm,
     services/refine/refinement/params.py), about the D435's depth noise at 0.5 m."""
@@ -95,7 +105,7 @@ class FusionParams:
     (also the fewest ICP correspondences a step is solved from)."""
 
     def __post_init__(self) -> None:
-        for name in ("crop_radius_m", "voxel_m", "outlier_std_ratio", "normal_radius_voxels", "align_min_gain_m",
+        for name in ("crop_radius_m", "crop_below_m", "voxel_m", "outlier_std_ratio", "normal_radius_voxels", "align_min_gain_m",
                      "icp_converged_m", "max_correction_m", "max_correction_deg"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -233,43 +243,44 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
                       object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments)
 
 
-def crop_window(frame: RGBD, center_base: np.ndarray, radius_m: float) -> np.ndarray:
-    """(H, W) bool: the pixels whose rays can meet the ball of ``radius_m`` round ``center_base``
-    (a box round its image), so that only they are deprojected (a 0.15 m ball at 0.4 m covers about
-    a fifth of a D435 image); every pixel when the ball reaches behind the camera."""
+def in_crop(points_base: np.ndarray, center_base: np.ndarray, params: FusionParams = DEFAULT_FUSION) -> np.ndarray:
+    """(N,) bool: the (N, 3) points in B inside the crop column round ``center_base`` (step 2 above)."""
+    d = np.asarray(points_base, dtype=np.float64) - center_base
+    r = params.crop_radius_m
+    return (d[:, 0] ** 2 + d[:, 1] ** 2 <= r * r) & (d[:, 2] >= -params.crop_below_m) & (d[:, 2] <= r)
+
+
+def crop_window(frame: RGBD, center_base: np.ndarray, params: FusionParams = DEFAULT_FUSION) -> np.ndarray:
+    """(H, W) bool: the pixels whose rays can meet the crop column round ``center_base`` (the image
+    of its bounding box), so that only they are deprojected (the column of a 10 cm tall object seen
+    from 0.45 m covers about a quarter of a D435 image); every pixel when the box reaches behind the camera."""
     h, w = frame.shape
-    window = np.zeros((h, w), bool)
+    r = params.crop_radius_m
+    corners = np.array([(x, y, z) for x in (-r, r) for y in (-r, r) for z in (-params.crop_below_m, r)])
     T_cam_base = np.linalg.inv(frame.T_base_cam)
-    c = T_cam_base[:3, :3] @ center_base + T_cam_base[:3, 3]
-    z_near = c[2] - radius_m
-    if z_near <= 1e-3:
+    p = (np.asarray(center_base) + corners) @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+    window = np.zeros((h, w), bool)
+    if (p[:, 2] <= 1e-3).any():
         window[:] = True
         return window
-    z_far = c[2] + radius_m
+    # A box in front of the camera images into the convex hull of its corners' images.
     k = frame.intrinsics
-
-    def extent(centre: float, focal: float, principal: float, size: int) -> tuple[int, int]:
-        # Over the ball's bounding cube, x/z is largest at the largest x and, for x > 0, the nearest z.
-        low, high = centre - radius_m, centre + radius_m
-        lo = principal + focal * low / (z_near if low < 0 else z_far)
-        hi = principal + focal * high / (z_near if high > 0 else z_far)
-        return int(np.clip(np.floor(lo), 0, size)), int(np.clip(np.ceil(hi) + 1, 0, size))
-
-    u0, u1 = extent(c[0], k.fx_px, k.cx_px, w)
-    v0, v1 = extent(c[1], k.fy_px, k.cy_px, h)
+    u, v = k.cx_px + k.fx_px * p[:, 0] / p[:, 2], k.cy_px + k.fy_px * p[:, 1] / p[:, 2]
+    u0, u1 = (int(np.clip(b, 0, w)) for b in (np.floor(u.min()), np.ceil(u.max()) + 1))
+    v0, v1 = (int(np.clip(b, 0, h)) for b in (np.floor(v.min()), np.ceil(v.max()) + 1))
     window[v0:v1, u0:u1] = True
     return window
 
 
 def _view_cloud(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> o3d.geometry.PointCloud:
     """One view's crop in B: voxelized, outliers dropped, normals towards its camera."""
-    radius = params.crop_radius_m
-    valid = (frame.depth_m > 0) & crop_window(frame, center, radius)
+    valid = (frame.depth_m > 0) & crop_window(frame, center, params)
     points = frame.points_base(valid)
-    keep = np.linalg.norm(points - center, axis=1) <= radius
+    keep = in_crop(points, center, params)
     if keep.sum() < params.min_view_points:
-        raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {radius} m of the selected point "
-                          f"{np.round(center, 3).tolist()} (at least {params.min_view_points}); does the camera see it?")
+        raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {params.crop_radius_m} m of the "
+                          f"selected point {np.round(center, 3).tolist()} (down to {params.crop_below_m} m under it; "
+                          f"at least {params.min_view_points}); does the camera see it?")
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[keep]))
     pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[valid][keep] / 255.0)
     pc = pc.voxel_down_sample(params.voxel_m)

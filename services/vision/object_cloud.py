@@ -32,7 +32,8 @@ def object_points_near(points_base: np.ndarray, point_base: np.ndarray) -> np.nd
     points = np.asarray(points_base, dtype=np.float64)
     if len(points) < CLUSTER_MIN_POINTS:
         raise ObjectCloudError(f"the scene cloud has {len(points)} points; nothing to cluster")
-    # The fused cloud is already a crop around the point (the fusion's crop_radius_m): all of it is searched.
+    # The fused cloud is already a crop round the point (the fusion's column, down to the support under the
+    # tallest object): all of it is searched.
     support = fit_support_plane(points, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE, near_point=point_base)
     if support is None:
         raise ObjectCloudError("no support plane under the selected point")

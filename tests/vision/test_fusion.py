@@ -17,7 +17,7 @@ from services.common.client import call
 from services.common.config import ConfigError, client_of, load_settings
 from services.common.service import Service
 from services.sim.world import SimWorld
-from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views
+from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views, in_crop
 from services.vision.wiring import VisionConfig, build
 from services.sim.evaluation import look_at
 from services.sim.meshes import mesh_of_spec
@@ -68,8 +68,8 @@ def test_two_views_land_on_the_true_surface(views):
     assert second.residual_after_m < 0.0015 and second.overlap > 0.5
     assert not second.applied
     np.testing.assert_array_equal(fused.T_base_cam[1], frames[1].T_base_cam)
-    # Cropped around the selected point, voxelized, with colours and unit normals.
-    assert np.linalg.norm(fused.points_base - center, axis=1).max() <= DEFAULT_FUSION.crop_radius_m + 1e-9
+    # Cropped round the selected point (the column of in_crop), voxelized, with colours and unit normals.
+    assert in_crop(fused.points_base, center, replace(DEFAULT_FUSION, crop_radius_m=DEFAULT_FUSION.crop_radius_m + 1e-9)).all()
     assert len(fused.points_base) == len(fused.normals_base) == len(fused.colors_rgb) > 5000
     np.testing.assert_allclose(np.linalg.norm(fused.normals_base, axis=1), 1.0, atol=1e-6)
     # The second view adds object surface the first does not see.
@@ -130,13 +130,13 @@ def test_a_setting_reaches_the_services_fusion(views, router, session, tmp_path)
     build(service)
     rows, cols = np.nonzero(masks[0])
     request = SceneRequest(views=[f.to_message() for f in frames], pixel_uv=(float(np.median(cols)), float(np.median(rows))),
-                           mask=masks[0])                       # the crop holds no table to find the object on
+                           mask=masks[0])
     with service:
         reply = call(session, keys.VISION_SCENE.key(config.robot), request, SceneReply, 60)
-    distance = np.linalg.norm(reply.scene.points_m - np.asarray(reply.point_base), axis=1)
-    assert 0.04 < distance.max() <= 0.05 + 1e-9                 # the default crop reaches 0.15 m
+    across = np.linalg.norm(reply.scene.points_m[:, :2] - np.asarray(reply.point_base)[:2], axis=1)
+    assert 0.04 < across.max() <= 0.05 + 1e-9                   # the default column's radius is 0.15 m
     assert len(reply.object.points_m) > 0
-    assert np.linalg.norm(reply.object.points_m - np.asarray(reply.point_base), axis=1).max() <= 0.05 + 1e-9
+    assert np.linalg.norm(reply.object.points_m[:, :2] - np.asarray(reply.point_base)[:2], axis=1).max() <= 0.05 + 1e-9
 
 
 def test_bad_fusion_parameters_are_refused_naming_the_field():
@@ -151,17 +151,19 @@ def test_bad_fusion_parameters_are_refused_naming_the_field():
 
 
 def test_the_crop_window_holds_every_pixel_of_the_crop(views):
-    """Only the pixels of the window are deprojected: none whose point lies in the crop ball is outside it."""
+    """Only the pixels of the window are deprojected: none whose point lies in the crop column is outside it."""
     from services.vision.fusion import crop_window
     frames, _, _, center = views
-    radius = DEFAULT_FUSION.crop_radius_m
     for frame in frames:
         valid = frame.depth_m > 0
         points = frame.points_base(valid)
         for c in (center, center + (0.1, -0.05, 0.0), center + (0.0, 0.0, 0.25)):
-            window = crop_window(frame, c, radius)
-            inside = np.linalg.norm(points - c, axis=1) <= radius
-            assert not (inside & ~window[valid]).any()
-            assert window.mean() < 0.9                                   # and it is a window, not the image
-    behind = frames[0].T_base_cam[:3, 3] - 0.05 * frames[0].T_base_cam[:3, 2]   # the ball reaches behind the camera
-    assert crop_window(frames[0], behind, radius).all()
+            window = crop_window(frame, c)
+            inside = in_crop(points, c)
+            assert inside.any() and not (inside & ~window[valid]).any()
+        for c in (center, center + (0.1, -0.05, 0.0)):
+            # A window, not the image (these views look 45 deg down: the column's foot, 0.37 m under
+            # the click, images far across the frame; what the crop then keeps is in_crop's).
+            assert crop_window(frame, c).mean() < 0.97
+    behind = frames[0].T_base_cam[:3, 3] - 0.05 * frames[0].T_base_cam[:3, 2]   # the column reaches behind the camera
+    assert crop_window(frames[0], behind).all()
