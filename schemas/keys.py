@@ -74,6 +74,9 @@ class TopicSpec(Generic[Msg]):
     name: str
     message: type[Msg]
     doc: str
+    control: bool = False
+    """A control-loop stream (the arm state): sent ahead of bulk data on every link, and a
+    congested link drops a stale sample rather than stall the loop that publishes it."""
 
     def key(self, robot: str) -> str:
         return f"{PREFIX}/{check_chunk(robot, 'robot name')}/{self.service}/{self.name}"
@@ -138,7 +141,7 @@ REFINE_GRASP = QuerySpec("refine", "grasp", RefineRequest, RefineReply,
                          "refine a grasp (or the default top-down one) against object and scene clouds (ch. 6)")
 ARM_COMMAND = QuerySpec("arm", "command", ArmCommand, ArmCommandReply,
                         "move to a pose, follow a velocity (with a deadman), open or close the gripper, stop")
-ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more")
+ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more", control=True)
 MOTION_EXECUTE = QuerySpec("motion", "execute", ExecuteRequest, ExecuteReply,
                            "execute a grasp: open, pre-grasp, approach, close, lift")
 MOTION_VIEW = QuerySpec("motion", "view", ViewRequest, ArmState, "move the hand camera to a predefined view pose")

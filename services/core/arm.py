@@ -147,3 +147,41 @@ def at_pose(state: ArmState, T_base_target: np.ndarray, arm: ArmDescription) -> 
     cos = (np.trace(T[:3, :3].T @ target[:3, :3]) - 1) / 2
     return (not state.moving and float(np.linalg.norm(T[:3, 3] - target[:3, 3])) < arm.reached_tolerance_m
             and float(np.arccos(np.clip(cos, -1.0, 1.0))) < arm.reached_tolerance_rad)
+
+
+#: A measured state may move this much faster than the arm's limits between two samples: the
+#: gripper follows its controller's target through a compliant wrist and overshoots a little
+#: [choice: twice the limit] ...
+CONTINUITY_SPEED_FACTOR = 2.0
+#: ... plus this much, for measurement noise and rounding of the stamps [choice: 5 mm, 0.05 rad].
+CONTINUITY_SLACK_M = 0.005
+CONTINUITY_SLACK_RAD = 0.05
+
+
+def state_discontinuity(previous: ArmState, state: ArmState, arm: ArmDescription,
+                        max_stamp_step_s: float) -> str | None:
+    """Why ``state`` cannot follow ``previous`` from one arm, or None if it can.
+
+    One arm's stream has increasing stamps, no gap in its own clock longer than
+    ``max_stamp_step_s`` (the silence a reader tolerates), and no move faster than the arm can
+    make. A second publisher on the key, a replayed or forged sample, or a driver that restarted
+    breaks one of these.
+    """
+    dt = state.stamp_s - previous.stamp_s
+    if not dt > 0:
+        return f"the arm state's stamp went from {previous.stamp_s:.4f} s to {state.stamp_s:.4f} s (not increasing)"
+    if dt > max_stamp_step_s:
+        return f"the arm state's clock jumped {dt:.3f} s ahead (more than {max_stamp_step_s:g} s)"
+    a, b = previous.T_base_gripper.matrix(), state.T_base_gripper.matrix()
+    moved_m = float(np.linalg.norm(b[:3, 3] - a[:3, 3]))
+    limit_m = CONTINUITY_SPEED_FACTOR * arm.max_speed_mps * dt + CONTINUITY_SLACK_M
+    if moved_m > limit_m:
+        return (f"the gripper jumped {moved_m * 1e3:.1f} mm in {dt * 1e3:.1f} ms "
+                f"(the arm moves at most {arm.max_speed_mps:g} m/s)")
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2
+    turned_rad = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    limit_rad = CONTINUITY_SPEED_FACTOR * arm.max_angular_speed_rps * dt + CONTINUITY_SLACK_RAD
+    if turned_rad > limit_rad:
+        return (f"the gripper turned {math.degrees(turned_rad):.1f} deg in {dt * 1e3:.1f} ms "
+                f"(the arm turns at most {arm.max_angular_speed_rps:g} rad/s)")
+    return None

@@ -7,12 +7,20 @@ the motion service enforces it:
 
 * every wait has a timeout, and a stop request (``stop_event``) cuts it short; both brake the arm;
 * a state stream that goes quiet for ``state_silence_s`` means the driver or the link is gone:
-  the wait raises :class:`~schemas.errors.Unavailable` after sending a stop;
+  the wait raises :class:`~schemas.errors.Unavailable` ("the arm's state stopped arriving", cause
+  ``arm_state_silent``) after sending a stop;
+* the stream must be one arm's: stamps increasing, no move faster than the arm can make
+  (:func:`~services.core.arm.state_discontinuity`). A discontinuity during a wait (a second
+  publisher, a forged or replayed sample, a driver restarted under us) stops the arm and raises
+  :class:`~schemas.errors.Unsafe` (cause ``arm_state_discontinuous``). One between operations (a
+  simulated world reset to a new scene restarts its clock) is logged, and the next wait starts from
+  the newest state;
 * poses are checked against the arm description (``services/core/arm.py``) before they are sent
   (the driver checks again).
 """
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import Callable
@@ -25,11 +33,16 @@ from schemas.driver import ArmCommand, ArmCommandReply, ArmState, GripperCommand
 from schemas.errors import CallTimeout, HitlError, Stopped, Unavailable, Unsafe
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from services.common.client import call
-from services.core.arm import ArmDescription, at_pose
+from services.core.arm import ArmDescription, at_pose, state_discontinuity
 
-#: No arm state for this long while waiting on the arm: the driver or the link is gone (s).
-#: [choice] 50 periods of the 100 Hz state stream; the motion service's ``state_silence_s`` setting.
-STATE_SILENCE_S = 0.5
+log = logging.getLogger("hitl.motion")
+
+#: No arm state for this long while waiting on the arm: the driver or the link is gone (s); the
+#: default of the motion service's ``state_silence_s`` setting. [choice] 1 s: about 3 times the
+#: largest gap measured with both cores busy (bench/load.py), so load alone does not stop a pick,
+#: and the arm is braked by then; a dead driver is noticed sooner by its liveliness token, so this
+#: limit catches a hung driver or a link that fails without closing.
+STATE_SILENCE_S = 1.0
 #: Timeout of one command query (s).
 COMMAND_TIMEOUT_S = 2.0
 
@@ -48,6 +61,7 @@ class ArmClient:
         self._key = keys.ARM_COMMAND.key(robot)
         self._state: ArmState | None = None
         self._state_at = time.monotonic()  # the silence before the first state counts from here
+        self._discontinuity: dict | None = None  # the first break in the stream since the wait began
         self._changed = threading.Condition()
         self._subscriber = session.declare_subscriber(keys.ARM_STATE.key(robot), self._on_state)
 
@@ -57,6 +71,11 @@ class ArmClient:
         except HitlError:
             return  # a malformed state is not a state; silence is handled by the waits
         with self._changed:
+            previous = self._state
+            problem = None if previous is None else state_discontinuity(previous, state, self.arm, self.state_silence_s)
+            if problem is not None and self._discontinuity is None:
+                self._discontinuity = {"reason": problem, "previous_stamp_s": previous.stamp_s, "stamp_s": state.stamp_s}
+                log.warning("arm state stream discontinuous: %s", problem)
             self._state, self._state_at = state, time.monotonic()
             self._changed.notify_all()
 
@@ -122,16 +141,23 @@ class ArmClient:
         a timeout, a silent state stream, or a state for which ``give_up`` holds."""
         deadline = time.monotonic() + timeout_s
         with self._changed:
+            self._discontinuity = None   # between operations, a break is forgiven (a scene reset)
             while True:
                 state, age = self._state, time.monotonic() - self._state_at
-                if state is not None and age < self.state_silence_s and predicate(state):
+                if state is not None and age < self.state_silence_s and self._discontinuity is None and predicate(state):
                     return state
                 problem = None
                 if stop.is_set():
                     problem = Stopped(f"stopped before the arm could {what}")
                 elif age >= self.state_silence_s:
-                    problem = Unavailable(f"the arm state stream went quiet while waiting to {what}",
-                                          silence_s=round(age, 3))
+                    problem = Unavailable(f"the arm's state stopped arriving (none for {age:.2f} s, the limit is "
+                                          f"{self.state_silence_s:g} s) while waiting to {what}: the arm driver or "
+                                          f"its link is down; the arm was told to stop", cause="arm_state_silent",
+                                          silence_s=round(age, 3), limit_s=self.state_silence_s)
+                elif self._discontinuity is not None:
+                    problem = Unsafe(f"the arm state stream is not one arm's while waiting to {what}: "
+                                     f"{self._discontinuity['reason']}; the arm was told to stop",
+                                     cause="arm_state_discontinuous", **self._discontinuity)
                 elif state is not None and give_up(state):
                     problem = Unsafe(f"the arm hit something on its way to {what} and stopped")
                 elif time.monotonic() > deadline:

@@ -10,9 +10,12 @@ One process, three services, the keys a real robot's drivers would offer (``sche
   a deadman, gripper, stop); bad commands get a typed ``unsafe`` error and nothing moves;
 * ``sim``: ``sim/reset`` to a seeded scene and ``sim/ground_truth`` for evaluation.
 
-The world runs in real time on one physics thread, and only there: SimWorld is not thread-safe and
-its EGL renderer is bound to the thread that made it, so query handlers hand their work to that
-thread (``in_world``) and wait for the result. Safety: when a service named in ``stop_when_lost`` (the ``motion`` service that
+The world runs in real time on one physics thread, and only there: SimWorld is not thread-safe, so
+query handlers hand their work to that thread (``in_world``) and wait for the result. The physics
+thread publishes ``arm/state`` and never renders: it takes a shot of the world (under 1 ms) and a
+render process at a lower priority draws the frame (``render_process.py``), so that rendering,
+0.15 to 1 s a frame, cannot starve the 100 Hz state stream (with the render in the physics loop,
+gaps of 1.2 s were measured on a busy machine). Safety: when a service named in ``stop_when_lost`` (the ``motion`` service that
 commands the arm) loses its liveliness token, the arm stops at once; velocity commands stop by
 themselves when their deadman runs out.
 """
@@ -24,7 +27,7 @@ import logging
 import queue
 import threading
 import time
-from concurrent.futures import Future
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
@@ -49,13 +52,16 @@ from services.core.arm import ArmDescription
 from services.sim import world as sim_world
 from services.core.frames import RGBD, new_frame_id
 from services.sim.objects import load_object_config
+from services.sim.render_process import RenderProcess, Shot, take_shot
 from services.sim.trial import card_motion
 
 log = logging.getLogger("hitl.sim")
 T = TypeVar("T")
 
-#: Longest a handler waits for the physics thread (a 30-frame burst renders in about 3 s).
+#: Longest a handler waits for the physics thread (a reset settles in well under 1 s).
 JOB_TIMEOUT_S = 10.0
+#: Longest one frame may take to render: 0.15 s idle, about 1 s on a busy machine.
+RENDER_TIMEOUT_S = 5.0
 
 
 class SimConfig(ServiceConfig):
@@ -99,6 +105,11 @@ class SimDriver:
         self.ring = FrameRing(config.frame_ring)
         self._frame_run = new_frame_id(keys.HAND_CAMERA)  # ids of this run: <camera>/<run>/<counter>
         self._frame_count = itertools.count()
+        self._renderer = RenderProcess(self.world.intrinsics, self.world.noise)
+        # The published frames wait on the renderer here, not on the physics thread.
+        self._render = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-render")
+        self._streamed: Future | None = None  # the published frame being rendered
+        self._published_stamp: float | None = None
 
     def attach(self, camera: Service, arm: Service, sim: Service) -> None:
         camera.query(keys.camera_capture(), self.capture)
@@ -122,19 +133,41 @@ class SimDriver:
             # Catch up with the wall clock, at most 0.1 s at once (after a long render or a pause).
             self.world.step(min(now - last, 0.1))
             last = now
-            self.arm.put(self.world.arm_state())
-            if frame_period and now >= next_frame:
-                self.camera.put(self._message(self.world.capture(1)[0]))
+            self._publish_state()
+            if frame_period and now >= next_frame and (self._streamed is None or self._streamed.done()):
+                # A frame is skipped while the last one still renders, rather than queued behind it.
+                self._streamed = self._render.submit(self._publish_frame, take_shot(self.world))
                 next_frame = now + frame_period
             # Sleep until the next state tick, or until a job arrives.
             self._wake.wait(max(0.0, state_period - (time.monotonic() - now)))
             self._wake.clear()
         self._run_jobs()
 
+    def _publish_state(self) -> None:
+        """Publish the arm state, unless the world has not stepped since the last one (a reader
+        takes a repeated stamp for a second source)."""
+        state = self.world.arm_state()
+        if state.stamp_s != self._published_stamp:
+            self.arm.put(state)
+            self._published_stamp = state.stamp_s
+
     def shutdown(self) -> None:
         """End the physics loop (it runs the jobs still queued first)."""
         self.stopped.set()
         self._wake.set()
+
+    def close(self) -> None:
+        """After the physics loop has ended: the render thread and the renderers."""
+        self._render.shutdown(wait=True, cancel_futures=True)
+        self._renderer.close()
+        self.world.close()
+
+    # -- render thread ------------------------------------------------------------------------
+    def _publish_frame(self, shot: Shot) -> None:
+        try:
+            self.camera.put(self._message(self._renderer.frame(shot, RENDER_TIMEOUT_S)))
+        except Exception:  # a failed frame is a skipped frame; the stream goes on
+            log.exception("a published frame failed to render")
 
     def _run_jobs(self) -> None:
         while True:
@@ -164,7 +197,17 @@ class SimDriver:
 
     # -- handlers -------------------------------------------------------------------------------
     def capture(self, request: CaptureRequest) -> RGBDBurst:
-        frames = [self._message(f) for f in self.in_world(lambda: self.world.capture(request.n_frames))]
+        # The shots 1/30 s of simulated time apart, as a camera's, in one job (stepping 1 s of
+        # simulation costs 10 to 90 ms); the renders come after, while the physics runs on.
+        def burst() -> list[Shot]:
+            shots = [take_shot(self.world)]
+            for _ in range(request.n_frames - 1):
+                self.world.step(1 / sim_world.CAMERA_FPS)
+                shots.append(take_shot(self.world))
+            return shots
+
+        shots = self.in_world(burst)
+        frames = [self._message(self._renderer.frame(shot, RENDER_TIMEOUT_S)) for shot in shots]
         self.ring.put(frames)
         return RGBDBurst(frames=frames)
 
@@ -204,8 +247,14 @@ class SimDriver:
 
     def reset(self, request: SimReset) -> SimScene:
         try:
-            truth, at_rest = self.in_world(lambda: (
-                self.world.reset(request.seed, request.objects, placement=request.placement), self.world.at_rest))
+            def reset() -> tuple:
+                truth = self.world.reset(request.seed, request.objects, placement=request.placement)
+                # The new scene's first state goes out before the reply: the arm jumped home and the
+                # clock restarted, and a reader must see that before its next command, not during it.
+                self._publish_state()
+                return truth, self.world.at_rest
+
+            truth, at_rest = self.in_world(reset)
         except sim_world.CommandError as exc:
             error = NotFound if "unknown" in str(exc).lower() else BadRequest
             raise error(str(exc), objects=request.objects) from None
@@ -214,13 +263,13 @@ class SimDriver:
 
     def ground_truth(self, request: GroundTruthRequest) -> GroundTruth:
         def read() -> tuple:
-            mask = T_base_cam = None
-            if request.with_mask:
-                mask = self.world.render_clean()[2].astype(np.int32)
-                T_base_cam = Pose.from_matrix(self.world.T_base_cam(), FRAME_BASE, FRAME_CAMERA)
-            return self.world.ground_truth(), self.world.time_s, mask, T_base_cam
+            return self.world.ground_truth(), self.world.time_s, take_shot(self.world) if request.with_mask else None
 
-        truth, stamp, mask, T_base_cam = self.in_world(read)
+        truth, stamp, shot = self.in_world(read)
+        mask = T_base_cam = None
+        if shot is not None:
+            mask = self._renderer.instance_ids(shot, RENDER_TIMEOUT_S)
+            T_base_cam = Pose.from_matrix(shot.T_base_cam, FRAME_BASE, FRAME_CAMERA)
         since = {(o.instance_id, o.name): o.card_corners_base for o in request.motion_since or ()}
         objects = [ObjectTruth(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
                                T_base_obj=Pose.from_matrix(o.T_base_obj, FRAME_BASE, f"object_{o.instance_id}"),
@@ -257,9 +306,9 @@ def serving(driver: SimDriver, zconf: zenoh.Config) -> Iterator[list[Service]]:
         physics.join(5)
         if watch is not None:
             watch.close()
+        driver.close()                 # the render thread, before the publisher it puts frames on
         for service in reversed(services):
             service.close()
-        driver.world.close()
 
 
 def serve(args: argparse.Namespace) -> int:

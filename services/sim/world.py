@@ -12,8 +12,9 @@ x closing, y along the finger width) = the frame of the ``hand`` body; camera op
 """
 from __future__ import annotations
 
+import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import mujoco
@@ -118,6 +119,22 @@ def object_geom_xml(g: Geom, name: str, rgba, friction: float, mesh_prefix: str,
 
 def _box_xml(name: str, box, rgba: str, extra: str = "") -> str:
     return f'<geom name="{name}" type="box" size="{mjcf_numbers(box.half_size)}" pos="{mjcf_numbers(box.center)}" rgba="{rgba}" {extra}/>'
+
+
+def geom_maps(m: mujoco.MjModel, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per geom of a :func:`build_mjcf` model, and at index -1 (no geom: the background): its
+    instance id (0 background, ROBOT_ID, k + 1 for object k) and its surface albedo luma."""
+    robot_bodies = {m.body(n).id for n in ("hand", "finger_pos_x", "finger_neg_x")}
+    obj_body = [m.body(f"obj{k}").id for k in range(n_objects)]
+    instance = np.full(m.ngeom, BACKGROUND_ID, dtype=np.int32)
+    for g in range(m.ngeom):
+        b = m.geom_bodyid[g]
+        if b in robot_bodies:
+            instance[g] = ROBOT_ID
+        elif b in obj_body:
+            instance[g] = obj_body.index(b) + 1
+    luma = m.geom_rgba[:, :3] @ np.array([0.2126, 0.7152, 0.0722])
+    return np.r_[instance, BACKGROUND_ID], np.r_[luma, 1.0]
 
 
 def build_mjcf(objects: Sequence[ObjectSpec], T_base_gripper: np.ndarray, gripper: Gripper2F85 = GRIPPER,
@@ -262,7 +279,8 @@ class SimWorld:
         self.objects: list[ObjectSpec] = []
         self.mjcf = ""
         self.at_rest = False                # whether the last reset's objects came to rest
-        self._renderer: Renderer | None = None
+        self._camera = SnapshotCamera(intrinsics, noise)
+        self.scene_count = 0                # scenes built so far: names the model a snapshot belongs to
         self.reset(0, [])                   # an empty table until the first reset
 
     # --- scene --------------------------------------------------------------------------------
@@ -291,15 +309,14 @@ class SimWorld:
         except CommandError:
             self.__dict__.update(previous)         # the old scene stays as it was
             raise
-        if previous.get("_renderer") is not None:
-            previous["_renderer"].close()          # it belonged to the old model
+        self._camera.close()                       # its renderer belonged to the old model
+        self.sensor_seed = ss_sensor                # the sensor noise's stream, for a renderer elsewhere
         self._sensor_rng = np.random.default_rng(ss_sensor)
         self.at_rest = self.settle()
         self._card_O = [self._card_in_object_frame(k) for k in range(len(specs))]
         return self.ground_truth()
 
     def _build(self, specs: list[ObjectSpec]) -> None:
-        self._renderer = None                      # a renderer is bound to its model
         self.objects = specs
         self.mjcf = build_mjcf(specs, T_home(), self.gripper_geometry, self.T_gripper_cam, self.intrinsics,
                                self.timestep_s)
@@ -320,17 +337,8 @@ class SimWorld:
         self._finger_dof = [m.jnt_dofadr[m.joint(n).id] for n in ("finger_pos_x", "finger_neg_x")]
         self._finger_act = [m.actuator(n).id for n in ("finger_pos_x", "finger_neg_x")]
         self._finger_geoms = {m.geom(n).id for n in ("finger_pos_x", "finger_neg_x")}
-        robot_bodies = {self._hand_body, m.body("finger_pos_x").id, m.body("finger_neg_x").id}
-        instance = np.full(m.ngeom, BACKGROUND_ID, dtype=np.int32)
-        for g in range(m.ngeom):
-            b = m.geom_bodyid[g]
-            if b in robot_bodies:
-                instance[g] = ROBOT_ID
-            elif b in self._obj_body:
-                instance[g] = self._obj_body.index(b) + 1
-        self._geom_instance = np.r_[instance, BACKGROUND_ID]   # index -1 (no geom) -> background
-        rgba = m.geom_rgba
-        self._geom_luma = np.r_[rgba[:, :3] @ np.array([0.2126, 0.7152, 0.0722]), 1.0]
+        self._geom_instance, self._geom_luma = geom_maps(m, len(specs))
+        self.scene_count += 1
         self._collision_geoms = [np.flatnonzero((m.geom_bodyid == b) & (m.geom_contype > 0))
                                  for b in self._obj_body]
         self._card_O: list[np.ndarray] = []
@@ -673,26 +681,40 @@ class SimWorld:
     def capture_with_ids(self, n_frames: int = 1) -> tuple[list[RGBD], list[np.ndarray]]:
         """A burst as :meth:`capture`, and beside each frame its ground-truth instance ids ((H, W) int32,
         see services/sim/camera.py): for evaluation, never for a service to plan with."""
+        shots = [self._camera.frame(snap) for snap in self.snapshots(n_frames)]
+        return [f for f, _ in shots], [ids for _, ids in shots]
+
+    def snapshots(self, n_frames: int = 1) -> list["WorldSnapshot"]:
+        """The world at the instants of a burst of n_frames at the camera frame rate (the world
+        runs on between them), to render with a :class:`SnapshotCamera`."""
         if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or \
                 not 1 <= n_frames <= MAX_BURST_FRAMES:
             raise CommandError(f"n_frames must be an integer in [1, {MAX_BURST_FRAMES}], got {n_frames!r}")
-        frames, instance_ids = [], []
+        snaps = []
         for i in range(n_frames):
             if i:
                 self.step(1 / CAMERA_FPS)
-            rgb, depth, ids, luma = self.render_clean()
-            frames.append(RGBD(color_rgb=rgb, depth_m=self.noise.apply(self._sensor_rng, depth, ids, luma),
-                               intrinsics=self.intrinsics, T_base_cam=self.T_base_cam(), stamp_s=self.time_s,
-                               camera=CAMERA_NAME))
-            instance_ids.append(ids)
-        return frames, instance_ids
+            snaps.append(self.snapshot())
+        return snaps
 
     def render_clean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(rgb, exact z-depth, instance ids, surface albedo luma) of the camera now, before sensor noise."""
-        if self._renderer is None:
-            self._renderer = Renderer(self.model, CAMERA_NAME, self.intrinsics)
-        rgb, depth, geom_ids = self._renderer.render(self.data)
-        return rgb, depth, self._geom_instance[geom_ids], self._geom_luma[geom_ids]
+        return self._camera.clean(self._now())
+
+    def _now(self) -> "WorldSnapshot":
+        """The world now, without a copy: for rendering on this thread."""
+        return WorldSnapshot(self.model, self.data, self._geom_instance, self._geom_luma, self.T_base_cam(), self._sensor_rng)
+
+    def snapshot(self) -> "WorldSnapshot":
+        """A copy of the world now (about 1 ms), to be rendered on another thread while this one steps on."""
+        return replace(self._now(), data=copy.copy(self.data))
+
+    def physics_state(self) -> np.ndarray:
+        """The world's whole state now (positions, velocities, mocap, time): what a copy of the
+        model needs to show the same instant (:func:`set_physics_state`)."""
+        state = np.empty(mujoco.mj_stateSize(self.model, STATE_SPEC))
+        mujoco.mj_getState(self.model, self.data, state, STATE_SPEC)
+        return state
 
     def touches_fingers(self, obj_index: int) -> bool:
         """Whether object obj_index (0-based) is in contact with a finger pad."""
@@ -704,15 +726,76 @@ class SimWorld:
         return False
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._camera.close()
 
     def __enter__(self) -> "SimWorld":
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+#: The parts of a MuJoCo state that fix what the camera sees.
+STATE_SPEC = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+
+
+def set_physics_state(m: mujoco.MjModel, d: mujoco.MjData, state: np.ndarray) -> None:
+    """Put ``d`` at the instant of :meth:`SimWorld.physics_state` (the kinematics follow)."""
+    mujoco.mj_setState(m, d, state, STATE_SPEC)
+    mujoco.mj_forward(m, d)
+
+
+@dataclass(frozen=True)
+class WorldSnapshot:
+    """The world at one instant, as the camera sees it: what a render needs, nothing more."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    geom_instance: np.ndarray
+    """Instance id of each geom, and of index -1 (no geom): the background."""
+    geom_luma: np.ndarray
+    T_base_cam: np.ndarray
+    sensor_rng: np.random.Generator
+    """The scene's sensor-noise stream (drawn from by one renderer at a time)."""
+
+    @property
+    def stamp_s(self) -> float:
+        return float(self.data.time)
+
+
+class SnapshotCamera:
+    """Renders :class:`WorldSnapshot`s: clean images, and frames with the sensor's noise.
+
+    Use one from one thread only: its EGL context belongs to the thread that renders first. The
+    simulated world's service renders on a thread of its own, so that rendering (0.1 to 1 s a frame
+    on a busy machine) never holds up the physics and its 100 Hz arm state.
+    """
+
+    def __init__(self, intrinsics: Intrinsics, noise: DepthNoise) -> None:
+        self.intrinsics = intrinsics
+        self.noise = noise
+        self._renderer: Renderer | None = None
+        self._model: mujoco.MjModel | None = None
+
+    def clean(self, snap: WorldSnapshot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(rgb, exact z-depth, instance ids, surface albedo luma), before sensor noise."""
+        if self._model is not snap.model:                # a renderer is bound to its model
+            self.close()
+            self._renderer, self._model = Renderer(snap.model, CAMERA_NAME, self.intrinsics), snap.model
+        rgb, depth, geom_ids = self._renderer.render(snap.data)
+        return rgb, depth, snap.geom_instance[geom_ids], snap.geom_luma[geom_ids]
+
+    def frame(self, snap: WorldSnapshot) -> tuple[RGBD, np.ndarray]:
+        """The camera frame with sensor noise, and its ground-truth instance ids."""
+        rgb, depth, ids, luma = self.clean(snap)
+        noisy = self.noise.apply(snap.sensor_rng, depth, ids, luma)
+        return RGBD(color_rgb=rgb, depth_m=noisy, intrinsics=self.intrinsics, T_base_cam=snap.T_base_cam,
+                    stamp_s=snap.stamp_s, camera=CAMERA_NAME), ids
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+        self._renderer = self._model = None
 
 
 _EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)   # a plain int: numpy compares an enum per element in Python

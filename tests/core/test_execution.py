@@ -187,7 +187,7 @@ def test_silence_of_the_arm_state_stream_ends_a_wait_within_the_setting(served_s
             arm.state(timeout_s=10)
             driver.shutdown()                       # the physics thread ends: no more arm/state
             start = time.monotonic()
-            with pytest.raises(Unavailable, match="quiet"):
+            with pytest.raises(Unavailable, match="state stopped arriving"):
                 arm.hold(5.0, threading.Event())
             assert 0.25 < time.monotonic() - start < 2.0
         finally:
