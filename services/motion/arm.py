@@ -10,11 +10,11 @@ the motion service enforces it:
   the wait raises :class:`~schemas.errors.Unavailable` ("the arm's state stopped arriving", cause
   ``arm_state_silent``) after sending a stop;
 * the stream must be one arm's: stamps increasing, no move faster than the arm can make
-  (:func:`~services.core.arm.state_discontinuity`). A discontinuity during a wait (a second
+  (:func:`~services.core.arm.state_discontinuity`). A discontinuity during an operation (a second
   publisher, a forged or replayed sample, a driver restarted under us) stops the arm and raises
-  :class:`~schemas.errors.Unsafe` (cause ``arm_state_discontinuous``). One between operations (a
-  simulated world reset to a new scene restarts its clock) is logged, and the next wait starts from
-  the newest state;
+  :class:`~schemas.errors.Unsafe` (cause ``arm_state_discontinuous``) from the operation's next wait.
+  One between operations (a simulated world reset to a new scene restarts its clock) is logged and
+  forgiven when the next operation begins (:meth:`ArmClient.begin_operation`);
 * poses are checked against the arm description (``services/core/arm.py``) before they are sent
   (the driver checks again).
 """
@@ -79,6 +79,13 @@ class ArmClient:
             self._state, self._state_at = state, time.monotonic()
             self._changed.notify_all()
 
+    def begin_operation(self) -> None:
+        """An operation that moves the arm begins: a break in the stream before now is forgiven (a
+        simulated world reset to a new scene restarts its clock and puts the arm home); every break
+        from now on ends the operation."""
+        with self._changed:
+            self._discontinuity = None
+
     def close(self) -> None:
         self._subscriber.undeclare()
 
@@ -141,7 +148,6 @@ class ArmClient:
         a timeout, a silent state stream, or a state for which ``give_up`` holds."""
         deadline = time.monotonic() + timeout_s
         with self._changed:
-            self._discontinuity = None   # between operations, a break is forgiven (a scene reset)
             while True:
                 state, age = self._state, time.monotonic() - self._state_at
                 if state is not None and age < self.state_silence_s and self._discontinuity is None and predicate(state):

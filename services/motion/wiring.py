@@ -106,6 +106,8 @@ class Motion:
             raise Busy(f"the arm is busy with {self._current}", current=self._current)
         self._current = name
         self._stop.clear()
+        if self.arm is not None:
+            self.arm.begin_operation()   # the state stream is checked for continuity from here on
 
     def _release(self) -> None:
         self._current = None

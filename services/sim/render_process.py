@@ -69,7 +69,8 @@ class RenderProcess:
         self._proc.start()
         child.close()
         self._scene: int | None = None
-        self._ask(("ping",), START_TIMEOUT_S, locked=True)
+        self._started = False   # the first answer may take START_TIMEOUT_S: the child imports and starts
+
 
     def frame(self, shot: Shot, timeout_s: float) -> RGBD:
         """The camera frame of ``shot``, with the sensor's noise."""
@@ -96,10 +97,13 @@ class RenderProcess:
                 return self._ask(message, timeout_s, locked=True)
         try:
             self._conn.send(message)
+            if not self._started:
+                timeout_s += START_TIMEOUT_S
             if not self._conn.poll(timeout_s):
                 self._restart()
                 raise Unavailable(f"the simulated camera rendered nothing within {timeout_s:g} s")
             status, value = self._conn.recv()
+            self._started = True
         except (EOFError, BrokenPipeError, ConnectionResetError, OSError):
             raise Unavailable("the simulated camera's render process is gone") from None
         if status != "ok":
