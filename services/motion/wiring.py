@@ -21,6 +21,7 @@ from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteReq
                             TeleopInput, ViewRequest)
 from services.common.config import ServiceConfig
 from services.common.service import Service
+from services.common.watch import ServiceWatch
 from services.core.arm import ArmDescription
 from services.core.execution import execute_grasp
 from services.core.frames import RGBD
@@ -48,7 +49,11 @@ class MotionConfig(ServiceConfig):
     arm: ArmDescription = Field(default_factory=ArmDescription)
     """The arm: workspace, limits, and the heights, speeds and waits of grasp execution."""
     state_silence_s: float = Field(STATE_SILENCE_S, gt=0, le=10)
-    """No arm state for this long while waiting on the arm: the driver or the link is gone."""
+    """No arm state for this long while waiting on the arm: the driver or the link is gone (the
+    default's reasons are at ``STATE_SILENCE_S``)."""
+    stop_when_lost: list[str] = ["orchestrator"]
+    """Services whose disappearance ends the operation under way and brakes the arm: whoever
+    commands motion (a task whose orchestrator died must not go on moving the arm)."""
 
 
 class Motion:
@@ -65,6 +70,7 @@ class Motion:
         service.query(keys.MOTION_ASSIST, self.assist)
         self._assist_state = service.publisher(keys.MOTION_ASSIST_STATE)
         self._session: AssistSession | None = None
+        self._commanders: ServiceWatch | None = None
         service.after_start(self._follow_arm)
         service.before_close(self._finish)
         self._assist_thread: threading.Thread | None = None
@@ -72,10 +78,20 @@ class Motion:
     def _follow_arm(self, service: Service) -> None:
         self.arm = ArmClient(service.session, self.config.robot, self.config.arm, self.config.state_silence_s)
         service.session.declare_subscriber(keys.MOTION_TELEOP.key(self.config.robot), self._on_teleop)
+        self._commanders = ServiceWatch(service.session, self.config.robot, set(self.config.stop_when_lost),
+                                        self._on_commander_lost)
+
+    def _on_commander_lost(self, name: str) -> None:
+        """From a Zenoh thread: the operation's waits see the stop event, brake and end."""
+        if self._current is not None:
+            self.service.log.warning("%s is gone: ending %s and stopping the arm", name, self._current)
+            self._stop.set()
 
     def _finish(self, _: Service) -> None:
         """Closing: end any operation (the arm brakes) before the session goes."""
         self._stop.set()
+        if self._commanders is not None:
+            self._commanders.close()
         if self._assist_thread is not None:
             self._assist_thread.join(2.0)
         if self.arm is not None:

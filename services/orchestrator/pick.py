@@ -15,13 +15,14 @@ import json
 import sys
 import threading
 import time
+from concurrent.futures import Future
 
 import numpy as np
 import zenoh
 
 from schemas import codec, keys
 from schemas.driver import ArmState
-from schemas.errors import HitlError
+from schemas.errors import HitlError, Unavailable
 from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call
@@ -35,6 +36,45 @@ TASK_TIMEOUT_S = 600.0
 SNAPSHOT_TIMEOUT_S = 2.0
 #: Which object moved most: translation plus this much per radian of rotation (1 rad ~ 5 cm) [choice].
 ROTATION_WEIGHT_M_PER_RAD = 0.05
+
+
+#: Longest the news of a service's death (its token gone) may trail its queries' end (s) [choice:
+#: both travel the same router at once, so the token's follows within milliseconds].
+DEATH_NEWS_S = 0.5
+
+
+def call_while_alive(session: zenoh.Session, robot: str, service: str, key: str, request, reply_type, timeout_s: float):
+    """``call()``, ended at once when ``service`` loses its liveliness token: a service killed
+    mid-query is reported as what it is ("the orchestrator died during the task"), not as the
+    "nobody serves ..." its vanished queryable leaves behind."""
+    died = threading.Event()
+    watch = ServiceWatch(session, robot, {service}, lambda name: died.set())
+    outcome: Future = Future()
+
+    def run() -> None:
+        try:
+            outcome.set_result(call(session, key, request, reply_type, timeout_s))
+        except BaseException as exc:  # handed to the waiting caller below
+            outcome.set_exception(exc)
+
+    threading.Thread(target=run, name=f"call:{key}", daemon=True).start()
+    def death() -> Unavailable:
+        return Unavailable(f"the {service} died during the task (its process ended); the motion service "
+                           f"stops the arm when its commander is gone", service=service, cause="service_died")
+
+    try:
+        while not outcome.done():
+            if died.wait(0.02):
+                raise death()
+        try:
+            return outcome.result()
+        except Unavailable:
+            # The query's end (no reply) can overtake the token's: a moment tells a death apart.
+            if died.wait(DEATH_NEWS_S) or service not in watch.alive():
+                raise death() from None
+            raise
+    finally:
+        watch.close()
 
 
 class MovementProbe:
@@ -126,7 +166,8 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
     subscriber = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key(robot), on_event)
     start = time.monotonic()
     try:
-        reply = call(session, keys.ORCHESTRATOR_TASK.key(robot), request, TaskReply, TASK_TIMEOUT_S)
+        reply = call_while_alive(session, robot, "orchestrator", keys.ORCHESTRATOR_TASK.key(robot), request, TaskReply,
+                                 TASK_TIMEOUT_S)
     finally:
         subscriber.undeclare()
     result = {"task_id": reply.task_id, "path": reply.path, "success": reply.success, "message": reply.message,
