@@ -3,6 +3,8 @@
 #   make demo      set up, then the main job on one machine
 #   make schemas   export JSON Schema of every message to schemas/json/
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
+#                  (make bench-load: 20 picks under two CPU burners)
+#   make soak      200 picks in a row (make soak-quick: 10), bench/results/soak.json
 #   make up/down   both machines' supervisors on this one (loopback, two routers)
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
 #   make eval      the dissertation's chapter-8 experiments in the sim: experiments/results/report.md
@@ -15,7 +17,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean train eval
+.PHONY: setup test demo schemas supervisord bench up down clean train eval soak soak-quick
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -45,6 +47,14 @@ bench: setup
 
 bench-%: setup
 	$(PY) -m bench $*
+
+# Issue 14: 200 picks in a row, memory bounded, every failure explained (bench/results/soak.json).
+# make bench-load: 20 picks and the arm-state stream under two CPU burners (bench/results/load.json).
+soak: setup
+	$(PY) -m bench.soak
+
+soak-quick: setup
+	$(PY) -m bench.soak --quick
 
 # The chapter-8 experiments (issue 13): report in experiments/results/report.md.
 eval: setup

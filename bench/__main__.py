@@ -9,10 +9,12 @@ import sys
 from pathlib import Path
 
 AREAS = sorted(p.stem for p in Path(__file__).parent.glob("*.py") if p.stem not in {"__init__", "__main__", "common"})
+#: What ``python -m bench`` runs without arguments: the soak (an hour or more) runs as ``make soak``.
+DEFAULT_AREAS = [a for a in AREAS if a != "soak"]
 
 
 def main(argv: list[str]) -> int:
-    areas = argv or AREAS
+    areas = argv or DEFAULT_AREAS
     unknown = [a for a in areas if a not in AREAS]
     if unknown:
         print(f"unknown bench area(s) {', '.join(unknown)}; known: {', '.join(AREAS)}", file=sys.stderr)

@@ -61,7 +61,8 @@ class ArmClient:
         self._key = keys.ARM_COMMAND.key(robot)
         self._state: ArmState | None = None
         self._state_at = time.monotonic()  # the silence before the first state counts from here
-        self._discontinuity: dict | None = None  # the first break in the stream since the wait began
+        self._discontinuity: dict | None = None  # the first break in the stream since the operation began
+        self._baseline_s = -1.0   # the stamp the operation began from (begin_operation)
         self._changed = threading.Condition()
         self._subscriber = session.declare_subscriber(keys.ARM_STATE.key(robot), self._on_state)
 
@@ -72,6 +73,8 @@ class ArmClient:
             return  # a malformed state is not a state; silence is handled by the waits
         with self._changed:
             previous = self._state
+            if previous is not None and state.stamp_s <= self._baseline_s:
+                return  # older than the operation's start: not news, and not believed
             problem = None if previous is None else state_discontinuity(previous, state, self.arm, self.state_silence_s)
             if problem is not None and self._discontinuity is None:
                 self._discontinuity = {"reason": problem, "previous_stamp_s": previous.stamp_s, "stamp_s": state.stamp_s}
@@ -80,11 +83,17 @@ class ArmClient:
             self._changed.notify_all()
 
     def begin_operation(self) -> None:
-        """An operation that moves the arm begins: a break in the stream before now is forgiven (a
-        simulated world reset to a new scene restarts its clock and puts the arm home); every break
-        from now on ends the operation."""
+        """An operation that moves the arm begins: the arm is braked (it belongs to nobody until
+        now) and the stop's reply is the state the stream must continue from. A break in the stream
+        before now is forgiven (a simulated world reset to a new scene puts the arm home), samples
+        older than that reply are ignored (on their way before the operation began), and every
+        break from now on ends the operation. Raises when the arm cannot be reached."""
+        state = self.send(Stop())
         with self._changed:
             self._discontinuity = None
+            self._baseline_s = state.stamp_s
+            if self._state is None or state.stamp_s >= self._state.stamp_s:
+                self._state, self._state_at = state, time.monotonic()
 
     def close(self) -> None:
         self._subscriber.undeclare()

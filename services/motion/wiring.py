@@ -123,7 +123,11 @@ class Motion:
         self._current = name
         self._stop.clear()
         if self.arm is not None:
-            self.arm.begin_operation()   # the state stream is checked for continuity from here on
+            try:
+                self.arm.begin_operation()   # the state stream is checked for continuity from here on
+            except BaseException:
+                self._release()
+                raise
 
     def _release(self) -> None:
         self._current = None

@@ -110,6 +110,7 @@ class SimDriver:
         self._render = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sim-render")
         self._streamed: Future | None = None  # the published frame being rendered
         self._published_stamp: float | None = None
+        self._clock_offset_s = 0.0   # the driver's clock minus the world's (grows at each reset)
 
     def attach(self, camera: Service, arm: Service, sim: Service) -> None:
         camera.query(keys.camera_capture(), self.capture)
@@ -143,10 +144,16 @@ class SimDriver:
             self._wake.clear()
         self._run_jobs()
 
+    def _arm_state(self) -> ArmState:
+        """The arm state on the driver's clock, which never goes back: a reset restarts the world's
+        time, and a reader must be able to tell a late sample of the old scene from the new."""
+        state = self.world.arm_state()
+        return state.model_copy(update={"stamp_s": state.stamp_s + self._clock_offset_s})
+
     def _publish_state(self) -> None:
         """Publish the arm state, unless the world has not stepped since the last one (a reader
         takes a repeated stamp for a second source)."""
-        state = self.world.arm_state()
+        state = self._arm_state()
         if state.stamp_s != self._published_stamp:
             self.arm.put(state)
             self._published_stamp = state.stamp_s
@@ -230,7 +237,7 @@ class SimDriver:
                 self.world.gripper(self._gripper_target(cmd), cmd.force_n)
             elif isinstance(cmd, Stop):
                 self.world.stop()
-            return self.world.arm_state()
+            return self._arm_state()
 
         try:
             return ArmCommandReply(state=self.in_world(execute))
@@ -248,7 +255,9 @@ class SimDriver:
     def reset(self, request: SimReset) -> SimScene:
         try:
             def reset() -> tuple:
+                before_s = self.world.time_s
                 truth = self.world.reset(request.seed, request.objects, placement=request.placement)
+                self._clock_offset_s += before_s
                 # The new scene's first state goes out before the reply: the arm jumped home and the
                 # clock restarted, and a reader must see that before its next command, not during it.
                 self._publish_state()

@@ -134,7 +134,10 @@ def test_motion_service_and_sim_trial_issue_the_same_commands(served_sim):
     assert reply.holding
     assert [s.stage for s in reply.stages] == list(STAGES)
 
-    wire = [as_world_call(c) for c in during]
+    # Every operation of the motion service begins by braking the arm (ArmClient.begin_operation:
+    # the state it continues from); then the commands are the trial's.
+    assert isinstance(during[0], Stop)
+    wire = [as_world_call(c) for c in during[1:]]
     assert_same_commands(wire, recording.log)
     # And they are the sequence's: open, up, over, down to the pre-grasp, approach, close, lift.
     path = plan(world.arm_state().T_base_gripper.matrix(), T_grasp, arm, arm.lift_height_m)
