@@ -50,6 +50,7 @@ bench-%: setup
 
 # Issue 14: 200 picks in a row, memory bounded, every failure explained (bench/results/soak.json).
 # make bench-load: 20 picks and the arm-state stream under two CPU burners (bench/results/load.json).
+# make bench-faults: kill -9 of each service and a router restart mid-pick (bench/results/faults.json).
 soak: setup
 	$(PY) -m bench.soak
 

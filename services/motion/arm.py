@@ -91,9 +91,10 @@ class ArmClient:
         state = self.send(Stop())
         with self._changed:
             self._discontinuity = None
+            # The reply is the baseline even when older samples came later than it, or when a
+            # restarted driver's clock began again from zero.
             self._baseline_s = state.stamp_s
-            if self._state is None or state.stamp_s >= self._state.stamp_s:
-                self._state, self._state_at = state, time.monotonic()
+            self._state, self._state_at = state, time.monotonic()
 
     def close(self) -> None:
         self._subscriber.undeclare()

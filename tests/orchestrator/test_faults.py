@@ -20,13 +20,11 @@ from schemas.orchestrator import TaskReply, TaskRequest
 from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
-from services.motion.wiring import MotionConfig
 from services.orchestrator.pick import call_while_alive
 from tests.conftest import REPO, wait_for_token
 from tests.orchestrator.test_workflow import object_db, scene_and_click  # noqa: F401 (a fixture)
 from tests.sim.test_sim_service import StateLog
 
-import services.motion.wiring as motion_wiring
 import services.refine.wiring as refine_wiring
 import services.vision.wiring as vision_wiring
 
@@ -38,15 +36,16 @@ def start(name: str, endpoint: str) -> subprocess.Popen:
 
 @pytest.fixture(scope="module")
 def system(sim_endpoint, sim, object_db):  # noqa: F811
-    """Vision, refine and motion in this process; detect and the orchestrator as processes of their own."""
+    """Vision and refine in this process; detect, motion and the orchestrator as processes of their
+    own (motion beside vision in one process would share its GIL with vision's compute, and its
+    arm-state subscriber could then fall silent on a busy machine, which a deployment never does)."""
     running = []
     for name, wiring, config in (("vision", vision_wiring, vision_wiring.VisionConfig(object_db=object_db)),
-                                 ("refine", refine_wiring, refine_wiring.RefineConfig()),
-                                 ("motion", motion_wiring, MotionConfig())):
+                                 ("refine", refine_wiring, refine_wiring.RefineConfig())):
         service = Service(name, config, client_of(sim_endpoint))
         wiring.build(service)
         running.append(service.start())
-    procs = {name: start(name, sim_endpoint) for name in ("detect", "orchestrator")}
+    procs = {name: start(name, sim_endpoint) for name in ("detect", "motion", "orchestrator")}
     for name in procs:
         wait_for_token(sim, keys.alive_key("demo", name), present=True, timeout_s=90)
     yield procs
