@@ -50,10 +50,11 @@ class Shot:
     """When it was taken, on the wall clock: the frame's stamp."""
 
 
-def take_shot(world) -> Shot:
-    """On the physics thread: the world now (``world`` a :class:`~services.sim.world.SimWorld`)."""
+def take_shot(world, captured_unix_s: float | None = None) -> Shot:
+    """On the physics thread: the world now (``world`` a :class:`~services.sim.world.SimWorld`),
+    stamped ``captured_unix_s`` (default: the wall clock now)."""
     return Shot(world.scene_count, world.mjcf, len(world.objects), world.sensor_seed, world.physics_state(),
-                world.T_base_cam(), time.time())
+                world.T_base_cam(), time.time() if captured_unix_s is None else captured_unix_s)
 
 
 class RenderProcess:

@@ -207,10 +207,12 @@ class SimDriver:
         # The shots 1/30 s of simulated time apart, as a camera's, in one job (stepping 1 s of
         # simulation costs 10 to 90 ms); the renders come after, while the physics runs on.
         def burst() -> list[Shot]:
-            shots = [take_shot(self.world)]
+            # Stamped as a camera would: the burst's start on the wall clock, then 1/30 s apart.
+            start_unix_s, start_sim_s = time.time(), self.world.time_s
+            shots = [take_shot(self.world, start_unix_s)]
             for _ in range(request.n_frames - 1):
                 self.world.step(1 / sim_world.CAMERA_FPS)
-                shots.append(take_shot(self.world))
+                shots.append(take_shot(self.world, start_unix_s + self.world.time_s - start_sim_s))
             return shots
 
         shots = self.in_world(burst)

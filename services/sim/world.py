@@ -681,10 +681,11 @@ class SimWorld:
                 not 1 <= n_frames <= MAX_BURST_FRAMES:
             raise CommandError(f"n_frames must be an integer in [1, {MAX_BURST_FRAMES}], got {n_frames!r}")
         snaps = []
+        start_unix_s, start_sim_s = time.time(), self.time_s   # stamped as a camera's: 1/30 s apart
         for i in range(n_frames):
             if i:
                 self.step(1 / CAMERA_FPS)
-            snaps.append(self.snapshot())
+            snaps.append(replace(self.snapshot(), captured_unix_s=start_unix_s + self.time_s - start_sim_s))
         return snaps
 
     def render_clean(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
