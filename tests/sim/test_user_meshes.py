@@ -21,6 +21,8 @@ REPO = Path(__file__).resolve().parents[2]
 SHARED_OBJECTS = REPO.parent / "shared" / "objects"
 YCB = ("YcbChipsCan", "YcbCrackerBox", "YcbHammer", "YcbPear", "YcbStrawberry", "YcbTennisBall")
 needs_shared = pytest.mark.skipif(not SHARED_OBJECTS.is_dir(), reason=f"{SHARED_OBJECTS} is not here")
+#: Their V-HACD collision files: the shared folder's, or the copies shipped for the data generator (CI).
+SCANNED_COLLISION = SHARED_OBJECTS if SHARED_OBJECTS.is_dir() else REPO / "services" / "sim" / "assets" / "ycb"
 
 
 @pytest.fixture(scope="module")
@@ -71,31 +73,41 @@ U_GAP_OBJ = np.array([0.0, 0.0, 0.015])   # the middle of the gap, in the object
 # --- the scanned objects of ../shared/objects ---------------------------------------------------
 
 
-@needs_shared
-def test_every_shared_object_file_loads(caplog):
+def test_every_scanned_collision_file_loads(caplog):
     with caplog.at_level(logging.WARNING):
-        specs = {name: MeshObject(mesh=SHARED_OBJECTS / name / "collision_vhacd.obj").spec() for name in YCB}
-        visual = MeshObject(mesh=SHARED_OBJECTS / "YcbCrackerBox" / "textured_simple_reoriented.obj").spec()
-        urdf = MeshObject(mesh=SHARED_OBJECTS / "YcbCrackerBox" / "model.urdf").spec()
+        specs = {name: MeshObject(mesh=SCANNED_COLLISION / name / "collision_vhacd.obj").spec() for name in YCB}
     parts = {name: sum(k.startswith("part") for k in s.meshes) for name, s in specs.items()}
     assert parts == {"YcbChipsCan": 1, "YcbCrackerBox": 1, "YcbHammer": 9, "YcbPear": 1, "YcbStrawberry": 1,
                      "YcbTennisBall": 1}
     assert "WARNING" not in caplog.text                  # metres, z up, no degenerate part: nothing to say
+    assert 0.02 < np.ptp(specs["YcbStrawberry"].meshes["part0"].vertices_m, axis=0).max() < 0.07   # about 5 cm
+
+
+@needs_shared
+def test_the_shared_visual_mesh_and_urdf_load(caplog):
+    with caplog.at_level(logging.WARNING):
+        visual = MeshObject(mesh=SHARED_OBJECTS / "YcbCrackerBox" / "textured_simple_reoriented.obj").spec()
+        urdf = MeshObject(mesh=SHARED_OBJECTS / "YcbCrackerBox" / "model.urdf").spec()
+    assert "WARNING" not in caplog.text
     # The textured box and its URDF: the scanned visual mesh, the V-HACD box beside it as collision.
     for spec in (visual, urdf):
         assert len(spec.meshes["visual"].faces) > 10000
         size = np.ptp(spec.meshes["visual"].vertices_m, axis=0)
         np.testing.assert_allclose(np.sort(size), [0.072, 0.164, 0.213], atol=0.003)
         assert sum(k.startswith("part") for k in spec.meshes) == 1
-    assert 0.02 < np.ptp(specs["YcbStrawberry"].meshes["part0"].vertices_m, axis=0).max() < 0.07   # about 5 cm
+
+
+def test_the_default_trial_runs_on_a_scanned_multi_part_object(world):
+    result = trial_on_object(world, str(SCANNED_COLLISION / "YcbHammer" / "collision_vhacd.obj"), seed=0)
+    assert not result.collision
+    assert result.success                              # the hammer's handle
 
 
 @needs_shared
-@pytest.mark.parametrize("name", [str(Path("YcbHammer") / "collision_vhacd.obj"), str(Path("YcbCrackerBox") / "model.urdf")])
-def test_the_default_trial_runs_on_shared_objects(world, name):
-    result = trial_on_object(world, str(SHARED_OBJECTS / name), seed=0)
+def test_the_default_trial_runs_on_the_shared_urdf(world):
+    result = trial_on_object(world, str(SHARED_OBJECTS / "YcbCrackerBox" / "model.urdf"), seed=0)
     assert not result.collision
-    assert result.success                              # the box across its 7 cm side, the hammer's handle
+    assert result.success                              # the box across its 7 cm side
 
 
 # --- defect 7 (issue 13): each of its three failures ---------------------------------------------
