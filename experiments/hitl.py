@@ -248,7 +248,7 @@ class Pipeline:
 
     def _attempt(self, scene: Scene, T_base_gripper: np.ndarray) -> Attempt:
         """The grasp on the scene reset as before (sec. 8.3.1 step 9), executed as the motion service does."""
-        from services.sim.trial import run_trial
+        from services.sim.trial import failure_reason, run_trial
         from services.sim.world import CommandError
 
         self.world.reset(scene.seed, list(scene.objects))
@@ -256,14 +256,7 @@ class Pipeline:
             result = run_trial(self.world, T_base_gripper, seed=scene.seed)
         except CommandError as exc:
             return Attempt(cause=f"unreachable: {exc}")
-        return Attempt(trial=asdict(result), cause=trial_cause(result))
-
-
-def trial_cause(result) -> str | None:
-    """The trial-level cause of a failed trial: ``services/sim/trial.py``'s ``failure_reason``."""
-    from services.sim.trial import failure_reason
-
-    return failure_reason(result)
+        return Attempt(trial=asdict(result), cause=failure_reason(result))
 
 
 class _timed:

@@ -34,11 +34,12 @@ import numpy as np
 from experiments.parallel import default_workers, run_jobs
 from experiments.report import EvalSettings, Section
 from experiments.stats import N_SCORE_BINS, auc, bins, bootstrap_ci, quantile_bin, score_bin, spearman
+from services.sim import SCANNED_ASSET_DIR
 
 TITLE = "Score vs physics (Fig. 8.2)"
 REPO = Path(__file__).resolve().parents[1]
-SCANNED_DIR = next((d for d in (REPO.parent / "shared" / "objects", REPO / "services" / "sim" / "assets" / "ycb")
-                    if d.is_dir()), REPO / "services" / "sim" / "assets" / "ycb")
+SHARED_OBJECTS_DIR = REPO.parent / "shared" / "objects"
+SCANNED_DIR = SHARED_OBJECTS_DIR if SHARED_OBJECTS_DIR.is_dir() else SCANNED_ASSET_DIR
 """The scanned household objects (one folder each, ``collision_vhacd.obj`` in it), loaded as user meshes:
 the workplace's shared folder beside the repository, else the copies shipped for the data generator."""
 OBJECT_INSTANCE = 1

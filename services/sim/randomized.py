@@ -40,6 +40,7 @@ import cv2
 import mujoco
 import numpy as np
 
+from services.sim import SCANNED_ASSET_DIR
 from services.sim import textures as tx
 from services.sim.camera import R_MJCAM_OPTICAL, DepthNoise, KinectNoise
 from services.sim.objects import LIBRARY, MeshObject, ObjectSpec
@@ -49,7 +50,6 @@ log = logging.getLogger(__name__)
 
 GENERATOR_VERSION = 3                # 1: train-v1 (300 scenes); 2: /work/data/gen/train, heldback; 3: blob holes,
                                      # the D435's left border band, far range
-ASSET_DIR = Path(__file__).parent / "assets" / "ycb"
 SCENE_FILE = "scene_{:06d}.npz"
 MANIFEST_FILE = "manifest.json"
 TIMESTEP_S = 0.002                   # DESIGN.md: the world's physics step
@@ -164,7 +164,7 @@ def ycb_objects() -> tuple[tuple[ObjectSpec, Path | None], ...]:
     """The scanned YCB objects shipped in services/sim/assets/ycb: (spec, its texture map or None).
     An object whose mesh cannot be loaded is skipped with a warning."""
     out = []
-    for folder in sorted(p for p in ASSET_DIR.iterdir() if p.is_dir()):
+    for folder in sorted(p for p in SCANNED_ASSET_DIR.iterdir() if p.is_dir()):
         try:
             spec = MeshObject(mesh=folder / "collision_vhacd.obj", name=folder.name).spec()
         except (ValueError, OSError) as exc:
@@ -176,7 +176,7 @@ def ycb_objects() -> tuple[tuple[ObjectSpec, Path | None], ...]:
 
 
 def scanned_textures() -> list[Path]:
-    return sorted(ASSET_DIR.glob("*/texture_map.png"))
+    return sorted(SCANNED_ASSET_DIR.glob("*/texture_map.png"))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
+from services.sim import SCANNED_ASSET_DIR  # (importing services.sim sets MUJOCO_GL before mujoco)
 from services.sim.__main__ import main as sim_cli
 from services.sim.objects import MeshObject
 from services.sim.trial import trial_on_object
@@ -22,7 +22,7 @@ SHARED_OBJECTS = REPO.parent / "shared" / "objects"
 YCB = ("YcbChipsCan", "YcbCrackerBox", "YcbHammer", "YcbPear", "YcbStrawberry", "YcbTennisBall")
 needs_shared = pytest.mark.skipif(not SHARED_OBJECTS.is_dir(), reason=f"{SHARED_OBJECTS} is not here")
 #: Their V-HACD collision files: the shared folder's, or the copies shipped for the data generator (CI).
-SCANNED_COLLISION = SHARED_OBJECTS if SHARED_OBJECTS.is_dir() else REPO / "services" / "sim" / "assets" / "ycb"
+SCANNED_COLLISION = SHARED_OBJECTS if SHARED_OBJECTS.is_dir() else SCANNED_ASSET_DIR
 
 
 @pytest.fixture(scope="module")
@@ -179,7 +179,7 @@ def test_a_vhacd_file_given_as_the_mesh_keeps_its_parts(tmp_path):
     # blocks) unless it was called collision_*.obj; its 9 blocks are the hammer's convex parts.
     from scipy.spatial import ConvexHull
 
-    source = REPO / "services" / "sim" / "assets" / "ycb" / "YcbHammer" / "collision_vhacd.obj"
+    source = SCANNED_ASSET_DIR / "YcbHammer" / "collision_vhacd.obj"
     path = tmp_path / "hammer.obj"
     path.write_bytes(source.read_bytes())
     meshes = MeshObject(mesh=path).spec().meshes
