@@ -9,6 +9,7 @@ have libusb-1.0.so.0 || missing+=(libusb-1.0-0)
 have libEGL.so.1 || missing+=(libegl1)
 have libGLESv2.so.2 || missing+=(libgles2)
 ls /usr/lib/*/dri/swrast_dri.so /usr/lib/*/dri/*_dri.so >/dev/null 2>&1 || missing+=(libgl1-mesa-dri)
+command -v openssl >/dev/null || missing+=(openssl)   # deploy/make-certs.sh: the CA and the principals' certificates (make up, its test)
 [ ${#missing[@]} -eq 0 ] && exit 0
 echo "installing system packages: ${missing[*]}"
 if [ "$(id -u)" -eq 0 ]; then sudo=""; elif command -v sudo >/dev/null; then sudo="sudo"; else
