@@ -7,11 +7,12 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from schemas.arrays import Array
-from schemas.base import Message, PixelUV
+from schemas.base import Message, PixelUV, Struct
 from schemas.grasp import Grasp
 from schemas.motion import StageTime
+from schemas.geometry import Pose
 from schemas.quality import CollisionBox
-from schemas.sensing import PointCloud
+from schemas.sensing import FrameId, Intrinsics, PointCloud
 
 Path = Literal["a", "b1", "b2", "known", "none"]
 """a: detected grasp refined; b1: default grasp refined on the silhouette; b2: assisted velocity
@@ -93,24 +94,46 @@ class CancelReply(Message):
     """The task that was running, if any."""
 
 
+class TaskView(Struct):
+    """The image a task's pixels and drawings refer to: view pose 0's first frame (fetch its pixels
+    by id from ``camera/<cam>/frames``) and where the camera was."""
+
+    frame_id: FrameId
+    intrinsics: Intrinsics
+    T_base_cam: Pose
+
+
 class WorkflowEvent(Message):
-    """One stage of a task started, finished, failed, or awaits the user (``orchestrator/events``)."""
+    """One stage of a task started, finished, failed, or awaits the user (``orchestrator/events``).
+
+    What a GUI draws travels with the stage that produced it: ``view`` with the scan, ``mask`` with
+    segment or locate, ``model`` with locate, ``cloud`` and ``scene`` with fuse, the grasps and
+    their collision boxes with refine and confirm."""
 
     schema_name = "hitl.WorkflowEvent"
-    schema_version = 1
+    schema_version = 2   # 2: stamp_s, view, cloud, scene, status progress
 
     task_id: int
     stage: str
     """select, scan, detect, segment, fuse, locate, refine, confirm, execute, assist."""
-    status: Literal["started", "done", "failed", "skipped", "awaiting_confirm"]
+    status: Literal["started", "progress", "done", "failed", "skipped", "awaiting_confirm"]
+    """progress: the stage goes on, and says what it has so far (the scan: view 0's image)."""
     seconds: float = Field(0.0, ge=0)
+    stamp_s: float = Field(0.0, ge=0)
+    """When it was published, seconds since the Unix epoch (0: unknown)."""
     message: str = ""
     path: Path = "none"
     name: str | None = None
+    view: TaskView | None = None
+    """After the scan: the image every later pixel, mask and drawing of the task refers to."""
     mask: Array(np.bool_, (None, None)) | None = None
     """The object's mask in view 0's image, after segmentation (Fig. 7.2) or locating."""
     model: PointCloud | None = None
     """A located known object's model at its pose in B, drawn over the scene (Fig. 4.8)."""
+    cloud: PointCloud | None = None
+    """After fusion: the object's cloud in B (both views)."""
+    scene: PointCloud | None = None
+    """After fusion: the scene around it in B (the collision checks' input, sec. 6.5)."""
     initial: Grasp | None = None
     refined: Grasp | None = None
     boxes_initial: list[CollisionBox] = Field(default_factory=list)

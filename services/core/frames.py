@@ -79,3 +79,16 @@ class RGBD:
 def new_frame_id(prefix: str) -> str:
     """A frame id no other frame has: ``<prefix>/<random run id>`` (drivers append a counter)."""
     return f"{prefix}/{uuid.uuid4().hex[:16]}"
+
+
+def project_to_image(intrinsics: Intrinsics, T_base_cam: np.ndarray, points_base: np.ndarray) -> np.ndarray:
+    """(N, 3) points in B -> (N, 3) of (u, v, z): the pixel (u = column, v = row) at which a camera at
+    ``T_base_cam`` sees each point, and its depth z along the optical axis (z <= 0: behind the camera)."""
+    points = np.asarray(points_base, dtype=np.float64).reshape(-1, 3)
+    T_cam_base = np.linalg.inv(T_base_cam)
+    p = points @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+    z = p[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intrinsics.fx_px * p[:, 0] / z + intrinsics.cx_px
+        v = intrinsics.fy_px * p[:, 1] / z + intrinsics.cy_px
+    return np.column_stack((u, v, z))

@@ -38,7 +38,7 @@ class Box:
         return (np.asarray(self.hi) - np.asarray(self.lo)) / 2
 
     def corners(self) -> np.ndarray:
-        """(8, 3) corner points in G."""
+        """(8, 3) corner points in G; corner i takes hi where bit 2 (x), bit 1 (y), bit 0 (z) of i is set."""
         lo, hi = np.asarray(self.lo), np.asarray(self.hi)
         idx = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
         return np.where(idx == 1, hi, lo)
@@ -47,6 +47,10 @@ class Box:
         """Boolean mask of the (N, 3) points in G that lie inside the box."""
         p = np.asarray(points_G)
         return np.all((p >= self.lo) & (p <= self.hi), axis=-1)
+
+
+#: The 12 edges of a box as pairs of indices into :meth:`Box.corners` (corners one bit apart).
+BOX_EDGES = tuple((i, i | bit) for i in range(8) for bit in (1, 2, 4) if not i & bit)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@
     hitl snapshot --out view0.png                                      the image that pick pixels refer to
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
     hitl demo [--keep]                                                 router + every service, shown alive
+    hitl console [--host H] [--port P] [--token T]                     the operator's web page (open the printed address)
 
 Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
 (default: a client of the router on this machine). Exit codes: 0 done, 1 the service answered an
@@ -99,6 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
 
+    p = sub.add_parser("console", help="the operator's web page: live view, each stage drawn, approve or veto, "
+                                       "assisted control, stop")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on (0.0.0.0: a tablet on this network)")
+    p.add_argument("--port", type=int, default=8080, help="TCP port (0: any free one); the address is printed")
+    p.add_argument("--token", default=None, help="the access token in the address (default: a new random one)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
     p = sub.add_parser("demo", help="start a router and every service, show them alive, stop them")
     p.add_argument("--keep", action="store_true", help="keep running until Ctrl-C")
     p.add_argument("--seed", type=int, default=None, help="the random scene's seed (default: a new one)")
@@ -128,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
             from services.orchestrator.teleop import run_teleop
             with zenoh.open(zenoh_config(args)) as session:
                 return run_teleop(session, keys.check_chunk(args.robot, "robot"), args.at)
+        if args.command == "console":
+            from services.orchestrator.console.server import run_console   # the web stack, only when asked for
+            return run_console(zenoh_config(args), keys.check_chunk(args.robot, "robot"), args.host, args.port, args.token)
         from services.orchestrator.demo import run_demo  # the demo pulls in subprocess management
         return run_demo(keep=args.keep, seed=args.seed)
     except ConfigError as exc:

@@ -2,11 +2,13 @@
 are served on their own workers, so they reach a task while it runs."""
 from __future__ import annotations
 
+import time
+
 from pydantic import Field
 
 from schemas import keys
 from schemas.errors import Busy
-from schemas.orchestrator import CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest
+from schemas.orchestrator import CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
 from services.common.config import ServiceConfig
 from services.common.frames import FrameTrust
 from services.common.service import Service, query_deadline
@@ -34,8 +36,12 @@ class Orchestrator:
         service.before_close(self._disconnect)
 
     def _connect(self, service: Service) -> None:
-        self.workflow = Workflow(Remote(service.session, self.config.robot), self._events.put, self.config.timeouts,
+        self.workflow = Workflow(Remote(service.session, self.config.robot), self._publish, self.config.timeouts,
                                  self.config.frame_trust)
+
+    def _publish(self, event: WorkflowEvent) -> None:
+        """Every event leaves stamped with the wall clock (a GUI shows, and a benchmark measures, its age)."""
+        self._events.put(event.model_copy(update={"stamp_s": time.time()}))
 
     def _disconnect(self, service: Service) -> None:
         if self.workflow is not None:

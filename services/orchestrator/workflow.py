@@ -36,12 +36,13 @@ from schemas.errors import BadRequest, HitlError, NotFound, Stopped, Unavailable
 from schemas.geometry import FRAME_BASE
 from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
-from schemas.orchestrator import Path, TaskReply, TaskRequest, WorkflowEvent
+from schemas.orchestrator import Path, TaskReply, TaskRequest, TaskView, WorkflowEvent
 from schemas.quality import CameraMask, RefineReply, RefineRequest
 from schemas.sensing import Intrinsics, RGBDFrame
 from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, ObjectsRequest, SceneRequest,
                             SegmentReply, SegmentRequest)
 from services.common.frames import FrameTrust
+from services.core.frames import project_to_image
 from services.orchestrator.remote import Remote
 
 
@@ -254,6 +255,11 @@ class Workflow:
                 burst = self._call(task, keys.camera_capture(), CaptureRequest(n_frames=VOTING_FRAMES),
                                    self.timeouts.capture_s).frames
                 self.frame_trust.check(burst)   # the camera's own frames, recent: or no plan on them
+                # Before the first look: its mask and model are drawn in this image.
+                self.publish(WorkflowEvent(task_id=task.task_id, stage=Stage.SCAN, status="progress", path=task.path,
+                                           message="view 0 captured", view=TaskView(
+                                               frame_id=burst[0].frame_id, intrinsics=burst[0].intrinsics,
+                                               T_base_cam=burst[0].T_base_cam)))
                 self._intrinsics = burst[0].intrinsics
                 if task.request.pixel_uv is not None:   # the camera may have changed since the check
                     check_pixel(task.request.pixel_uv, self._intrinsics)
@@ -323,7 +329,8 @@ class Workflow:
             scene = self._call(task, keys.VISION_SCENE,
                                SceneRequest(views=ids(views), pixel_uv=pixel, mask=None if seg is None else seg.mask),
                                self.timeouts.fuse_s)
-            shown["message"] = f"object {len(scene.object.points_m)} points, scene {len(scene.scene.points_m)}"
+            shown.update(cloud=scene.object, scene=scene.scene,
+                         message=f"object {len(scene.object.points_m)} points, scene {len(scene.scene.points_m)}")
         silhouette = None
         seen_in = next((f for f in burst if seg is not None and f.frame_id == seg.frame_id), None)
         if seg is not None and seg.mask is not None and seen_in is not None:
@@ -362,7 +369,7 @@ class Workflow:
         with self._stage(task, Stage.FUSE) as shown:
             scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=ids(views), pixel_uv=pixel, mask=located.mask),
                                self.timeouts.fuse_s)
-            shown["message"] = f"scene {len(scene.scene.points_m)} points"
+            shown.update(cloud=located.model, scene=scene.scene, message=f"scene {len(scene.scene.points_m)} points")
         grasp = min(located.grasps, key=approach_rise, default=None)
         silhouette = None
         if located.mask is not None:
@@ -465,7 +472,5 @@ def approach_rise(grasp: Grasp) -> float:
 
 def project(frame: RGBDFrame, point_base: np.ndarray) -> tuple[float, float]:
     """The pixel (u, v) at which ``frame`` sees a point given in B."""
-    T_cam_base = np.linalg.inv(frame.T_base_cam.matrix())
-    p = T_cam_base[:3, :3] @ point_base + T_cam_base[:3, 3]
-    k = frame.intrinsics
-    return float(k.fx_px * p[0] / p[2] + k.cx_px), float(k.fy_px * p[1] / p[2] + k.cy_px)
+    u, v, _ = project_to_image(frame.intrinsics, frame.T_base_cam.matrix(), point_base)[0]
+    return float(u), float(v)

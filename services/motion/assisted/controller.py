@@ -53,6 +53,18 @@ NOTES = {
 }
 """The textual note of the current stage that the GUI shows in the low autonomy mode (sec. 7.1)."""
 
+CHANNELS = {
+    "select": (("cursor left", "cursor right"), ("cursor up", "cursor down"), ("-", "confirm the point")),
+    "move": (("-", "-"), ("-", "-"), ("cancel the selection", "move to the pre-grasp (hold)")),
+    Mode.DIRECTION: (("around the object -", "around the object +"), ("up over it", "down over it"),
+                     ("approach", "back off")),
+    Mode.FINETUNE: (("along x (closing) -", "along x (closing) +"), ("along y -", "along y +"), ("roll -", "roll +")),
+    Mode.FINAL: (("open the gripper", "close the gripper"), ("back to finetuning", "back to finetuning"),
+                 ("deeper", "back")),
+}
+"""What input c1, c2 and c3 do at -1 and at +1 in each stage, as :data:`NOTES` says it (for the GUI's
+three channels); "-" where a direction does nothing."""
+
 
 @dataclass(frozen=True)
 class Switch:
