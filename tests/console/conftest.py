@@ -4,10 +4,8 @@ Playwright (launched by its path: no browser is ever downloaded)."""
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 from typing import Iterator
 
@@ -17,6 +15,7 @@ import zenoh
 from services.common.config import client_of
 from services.common.router import locators, open_router
 from services.common.watch import ServiceWatch
+from services.orchestrator.console.browser import chromium, console_process
 from services.orchestrator.demo import demo_processes
 from services.sim.meshes import mesh_of_spec
 from services.sim.world import scene_specs
@@ -24,20 +23,9 @@ from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.grasps import axis_grasps
 from tests.conftest import REPO
 
-#: How Chromium is started here: headless, no sandbox (root in CI), and none of the background
-#: connections a closed network refuses (the machine notes of this workplace).
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 ROBOT = "demo"
 #: The known-object database of the test system holds this object (the known-objects list).
 KNOWN_OBJECT = "mug"
-
-
-def chromium_path() -> str:
-    path = os.environ.get("HITL_CHROMIUM") or shutil.which("chromium") or shutil.which("chromium-browser")
-    if path is None:   # make test installs it (deploy/install-system-deps.sh): a missing one is a failure
-        pytest.fail("Chromium is not installed: run `bash deploy/install-system-deps.sh` (apt-get install chromium)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -78,28 +66,17 @@ def system(tmp_path_factory) -> Iterator[dict]:
 @pytest.fixture(scope="module")
 def console(system) -> Iterator[str]:
     """``hitl console`` on a free port; yields the address it printed (token included)."""
-    proc = subprocess.Popen([sys.executable, "-m", "services.orchestrator.cli", "console", "-e", system["endpoint"],
-                             "--port", "0"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        line = proc.stdout.readline()
-        assert line.startswith("console: open http://"), f"hitl console printed {line!r}"
-        # The rest of its output goes to the log folder (a full pipe would stall the console).
-        log = open(system["logs"] / "console.log", "w")
-        threading.Thread(target=lambda: [log.write(text) or log.flush() for text in proc.stdout], daemon=True).start()
-        yield line.split("open ", 1)[1].strip()
-    finally:
-        proc.terminate()
-        proc.wait(10)
+    with console_process(system["endpoint"], system["logs"] / "console.log") as url:
+        yield url
 
 
 @pytest.fixture(scope="module")
 def browser() -> Iterator:
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as playwright:
-        chromium = playwright.chromium.launch(executable_path=chromium_path(), headless=True, args=CHROMIUM_ARGS)
-        yield chromium
-        chromium.close()
+    try:
+        with chromium() as browser:
+            yield browser
+    except FileNotFoundError as exc:   # make test installs it: a missing one is a failure, not a skip
+        pytest.fail(str(exc))
 
 
 @pytest.fixture(scope="module")

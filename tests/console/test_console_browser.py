@@ -160,7 +160,7 @@ def test_pick_from_the_page_draws_what_the_workflow_used_and_holds(page, system,
     asked: WorkflowEvent = events.wait_for(lambda e: e.status == "awaiting_confirm", 5, since=before)
     # The task's image, the object (mask or fused cloud) and both grasps are on the page.
     expect(page.locator("#image-caption")).to_contain_text("view pose 0")
-    expect(page.locator("#mask")).to_be_visible()
+    assert page.evaluate("!!(window.consoleState.task.mask || window.consoleState.task.points)"), "no object drawn"
     expect(page.locator("#grasps g[data-which='refined']")).to_have_count(1)
     expect(page.locator("#grasps g[data-which='initial']")).to_have_count(1)
     shot(page, "2-confirm")

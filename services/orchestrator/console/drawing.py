@@ -4,9 +4,9 @@ pixels of the task's image (view pose 0's first frame) and in B for the 3-D view
 Everything here is plain numpy and OpenCV; the page only draws the numbers it is sent, so a test
 can compare a drawn grasp with the projection of the pose the workflow executed.
 
-* the mask (Fig. 7.2): an RGBA PNG the size of the image, the object tinted, its outline opaque; on
-  path a, where nothing is segmented, the fused object cloud's points in its place;
-* the known object's model at its located pose (Fig. 4.8): its points projected, as an RGBA PNG;
+* the mask (Fig. 7.2): its outlines as an SVG path, filled; on path a, where nothing is segmented,
+  the fused object cloud's points projected in its place;
+* the known object's model at its located pose (Fig. 4.8): its points projected;
 * each grasp (Fig. 7.3): the 12 edges of every collision box (fingers, housing, forearm) and the
   fingertip line, in pixels; the initial grasp red and dashed, the refined one green and solid;
 * the 3-D view: the fused object and scene clouds in B, thinned for the page, and the boxes' corners.
@@ -25,25 +25,13 @@ from schemas.sensing import PointCloud
 from services.core.frames import project_to_image
 from services.core.gripper import BOX_EDGES
 
-#: Colours of Fig. 7.3 (initial red, refined green) and of the mask and model overlays, RGB.
+#: Colours of Fig. 7.3: the initial grasp red, the refined one green (RGB). The mask and model
+#: colours are the page's (console.css).
 INITIAL_RGB = (220, 20, 20)
 REFINED_RGB = (0, 170, 60)
-MASK_RGB = (0, 120, 255)
-MODEL_RGB = (255, 200, 0)
-#: Mask tint and outline opacity (0-255).
-MASK_FILL_ALPHA, MASK_OUTLINE_ALPHA = 90, 255
 #: The 3-D view draws at most this many points per cloud [choice: smooth rotation in a tablet's
 #: browser]; the page says how many the cloud had.
-PAGE_CLOUD_MAX_POINTS = 4000
-#: Radius (px) of a projected model or object point.
-MODEL_POINT_RADIUS_PX = 1
-
-
-def data_url_png(rgba: np.ndarray) -> str:
-    ok, png = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return "data:image/png;base64," + base64.b64encode(png.tobytes()).decode("ascii")
+PAGE_CLOUD_MAX_POINTS = 3000
 
 
 def data_url_jpeg(rgb: np.ndarray, quality: int = 85) -> str:
@@ -53,14 +41,11 @@ def data_url_jpeg(rgb: np.ndarray, quality: int = 85) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(jpg.tobytes()).decode("ascii")
 
 
-def mask_overlay(mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool -> (H, W, 4) RGBA: the object tinted, its outline opaque (2 px)."""
-    mask = np.asarray(mask, dtype=bool)
-    rgba = np.zeros((*mask.shape, 4), np.uint8)
-    rgba[mask] = (*MASK_RGB, MASK_FILL_ALPHA)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    cv2.drawContours(rgba, contours, -1, (*MASK_RGB, MASK_OUTLINE_ALPHA), 2)
-    return rgba
+def mask_outline(mask: np.ndarray) -> str:
+    """(H, W) bool -> an SVG path (even-odd fill) of the mask's outlines, holes included, to the
+    pixel: a few hundred bytes where a PNG of the image costs milliseconds to encode."""
+    contours, _ = cv2.findContours(np.asarray(mask, dtype=np.uint8), cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    return " ".join("M" + " L".join(f"{x} {y}" for x, y in c.reshape(-1, 2)) + " Z" for c in contours if len(c) >= 2)
 
 
 def project(view: TaskView, points_base: np.ndarray) -> np.ndarray:
@@ -68,16 +53,16 @@ def project(view: TaskView, points_base: np.ndarray) -> np.ndarray:
     return project_to_image(view.intrinsics, view.T_base_cam.matrix(), points_base)
 
 
-def points_overlay(view: TaskView, cloud: PointCloud, rgb: tuple[int, int, int]) -> np.ndarray:
-    """A cloud's points where view 0 sees them, as an RGBA image of the view's size: the located
-    model (Fig. 4.8), or the fused object cloud (on path a, where nothing was segmented)."""
+def points_px(view: TaskView, cloud: PointCloud) -> dict:
+    """A cloud's points where view 0 sees them (in front of the camera, inside the image) as base64
+    of little-endian int16 (u, v) pairs, for the page to dot onto the image: the located model
+    (Fig. 4.8), or the fused object cloud (on path a, where nothing was segmented)."""
     k = view.intrinsics
-    rgba = np.zeros((k.height_px, k.width_px, 4), np.uint8)
     uvz = project(view, cloud.points_m)
-    inside = (uvz[:, 2] > 0) & (uvz[:, 0] >= 0) & (uvz[:, 0] < k.width_px) & (uvz[:, 1] >= 0) & (uvz[:, 1] < k.height_px)
-    for u, v in np.round(uvz[inside, :2]).astype(int):
-        cv2.circle(rgba, (int(u), int(v)), MODEL_POINT_RADIUS_PX, (*rgb, 255), -1)
-    return rgba
+    u, v = np.round(uvz[:, 0]), np.round(uvz[:, 1])
+    inside = (uvz[:, 2] > 0) & (u >= 0) & (u < k.width_px) & (v >= 0) & (v < k.height_px)
+    uv = np.unique(np.column_stack((u[inside], v[inside])).astype("<i2"), axis=0)   # one dot per pixel
+    return {"count": int(len(uv)), "uv_i16": base64.b64encode(uv.tobytes()).decode("ascii")}
 
 
 def box_edges_px(view: TaskView, box: CollisionBox) -> list[list[float]]:
@@ -110,13 +95,13 @@ def grasp_drawing(view: TaskView, which: str, grasp: Grasp, boxes: list[Collisio
 
 def thin_cloud(cloud: PointCloud, max_points: int = PAGE_CLOUD_MAX_POINTS) -> dict:
     """A cloud for the 3-D view: at most ``max_points`` of its points (an even stride, so the shape
-    stays), with colours when it has them, and how many it had."""
-    points = np.asarray(cloud.points_m, dtype=np.float64)
+    stays) as base64 of little-endian float32 xyz (a JavaScript Float32Array; a JSON list of
+    numbers costs ten times more to write and to read), and how many it had."""
+    points = np.asarray(cloud.points_m, dtype="<f4")
     step = max(1, int(np.ceil(len(points) / max_points)))
-    out = {"frame": cloud.frame, "total": int(len(points)), "points_m": np.round(points[::step], 4).tolist()}
-    if cloud.colors_rgb is not None:
-        out["colors_rgb"] = np.asarray(cloud.colors_rgb[::step]).tolist()
-    return out
+    thinned = np.ascontiguousarray(points[::step])
+    return {"frame": cloud.frame, "total": int(len(points)), "count": int(len(thinned)),
+            "xyz_f32": base64.b64encode(thinned.tobytes()).decode("ascii")}
 
 
 def event_for_page(event: WorkflowEvent, view: TaskView | None) -> dict:
@@ -129,7 +114,7 @@ def event_for_page(event: WorkflowEvent, view: TaskView | None) -> dict:
         out["view"] = {"frame_id": event.view.frame_id, "width_px": event.view.intrinsics.width_px,
                        "height_px": event.view.intrinsics.height_px}
     if event.mask is not None:
-        out["mask_png"] = data_url_png(mask_overlay(event.mask))
+        out["mask_path"] = mask_outline(event.mask)
         out["mask_area_px"] = int(np.count_nonzero(event.mask))
     if event.cloud is not None:
         out["cloud"] = thin_cloud(event.cloud)
@@ -138,9 +123,9 @@ def event_for_page(event: WorkflowEvent, view: TaskView | None) -> dict:
     if view is None:
         return out
     if event.model is not None:
-        out["model_png"] = data_url_png(points_overlay(view, event.model, MODEL_RGB))
+        out["model_px"] = points_px(view, event.model)
     if event.cloud is not None and event.stage == "fuse":
-        out["cloud_png"] = data_url_png(points_overlay(view, event.cloud, MASK_RGB))
+        out["cloud_px"] = points_px(view, event.cloud)
     grasps = []
     if event.initial is not None:
         grasps.append(grasp_drawing(view, "initial", event.initial, event.boxes_initial))

@@ -214,7 +214,9 @@ def console_url(sock: socket.socket, token: str) -> str:
 
 def serve(bridge: ConsoleBridge, sock: socket.socket, token: str) -> None:
     """Serve pages until SIGINT or SIGTERM (uvicorn's handlers)."""
-    config = uvicorn.Config(make_app(bridge, token), log_level="warning", ws="websockets-sansio",
+    # No per-message deflate: the messages are JPEG, PNG and float32 already, and compressing them
+    # cost tens of milliseconds a message (measured: make bench-console).
+    config = uvicorn.Config(make_app(bridge, token), log_level="warning", ws="websockets-sansio", ws_per_message_deflate=False,
                             ws_max_size=MAX_ACTION_BYTES, lifespan="off")
     uvicorn.Server(config).run(sockets=[sock])
 

@@ -27,7 +27,7 @@ function connect() {
     releaseAll();
     setTimeout(connect, 1000);
   };
-  ws.onmessage = (msg) => handle(JSON.parse(msg.data));
+  ws.onmessage = (msg) => { state.receivedMs = Date.now(); handle(JSON.parse(msg.data)); };
 }
 function send(action) {
   if (state.ws && state.ws.readyState === WebSocket.OPEN) state.ws.send(JSON.stringify(action));
@@ -67,10 +67,7 @@ function setImage(src, w, h, caption) {
     $("view").style.aspectRatio = `${w} / ${h}`;
   }
   $("image-caption").textContent = caption;
-  const overlays = !state.showLive;
-  $("mask").hidden = !(overlays && state.task && state.task.mask);
-  $("model").hidden = !(overlays && state.task && state.task.model);
-  $("grasps").style.display = overlays ? "" : "none";
+  drawOverlays();
 }
 
 function showTaskImage() {
@@ -83,7 +80,7 @@ function showTaskImage() {
 }
 
 function onTaskStarted(m) {
-  state.task = { id: null, what: m.what, stages: {}, mask: null, model: null, image: null };
+  state.task = { id: null, what: m.what, stages: {}, mask: null, points: null, image: null };
   clearDrawings();
   $("stages").replaceChildren();
   $("task-caption").textContent = m.what;
@@ -99,18 +96,24 @@ function onEvent(m) {
   const t = state.task;
   t.id = m.task_id;
   $("cancel").disabled = false;
-  if (m.mask_png) { t.mask = m.mask_png; $("mask").src = m.mask_png; }
-  else if (m.cloud_png && !t.mask) { t.mask = m.cloud_png; $("mask").src = m.cloud_png; }   // path a: the fused object
-  if (m.model_png) { t.model = m.model_png; $("model").src = m.model_png; }
-  if (m.cloud) state.cloud = m.cloud;
-  if (m.scene) state.scene = m.scene;
+  if (m.mask_path) t.mask = m.mask_path;
+  if (m.model_px) t.points = { px: unpack(m.model_px.uv_i16, Int16Array), colour: "#ffc800" };
+  else if (m.cloud_px && !t.mask && !t.points) t.points = { px: unpack(m.cloud_px.uv_i16, Int16Array), colour: "#0078ff" };   // path a
+  if (m.mask_path || m.model_px || m.cloud_px) drawOverlays();
+  if (m.cloud) state.cloud = unpackCloud(m.cloud);
+  if (m.scene) state.scene = unpackCloud(m.scene);
   if (m.grasps) { state.grasps = m.grasps; drawGrasps(m.grasps); }
   if (m.cloud || m.scene || m.grasps) drawCloud();
   stageRow(m);
   if (m.status === "awaiting_confirm") askConfirm(m);
   else if (m.stage === "confirm" && m.status !== "started") endConfirm();
   if (t.image && !state.showLive) showTaskImage();
-  state.lastEventAt[`${m.task_id}/${m.stage}/${m.status}`] = { stamp_s: m.stamp_s, shown_ms: Date.now() };
+  // When each event was shown (after the handler) and painted (the next frame): the latency benchmark.
+  const seen = { stamp_s: m.stamp_s, received_ms: state.receivedMs, shown_ms: Date.now() };
+  state.lastEventAt[`${m.task_id}/${m.stage}/${m.status}`] = seen;
+  requestAnimationFrame(() => { seen.painted_ms = Date.now(); });
+  const keys = Object.keys(state.lastEventAt);
+  if (keys.length > 500) delete state.lastEventAt[keys[0]];
 }
 
 function stageRow(m) {
@@ -230,9 +233,25 @@ function addLog(e) {
 }
 
 // ---------------------------------------------------------------- drawing (Fig. 7.2, 4.8, 7.3)
+// The task's drawings over its image: shown with the task image only, never over the live view.
+function drawOverlays() {
+  const t = state.task, on = !state.showLive && t;
+  $("mask").setAttribute("d", on && t.mask ? t.mask : "");
+  const canvas = $("points"), ctx = canvas.getContext("2d");
+  if (canvas.width !== state.image.w || canvas.height !== state.image.h) { canvas.width = state.image.w; canvas.height = state.image.h; }
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  if (on && t.points) {
+    ctx.fillStyle = t.points.colour;
+    const p = t.points.px;
+    for (let k = 0; k < p.length; k += 2) ctx.fillRect(p[k] - 1, p[k + 1] - 1, 3, 3);
+  }
+  $("grasps").style.display = on ? "" : "none";
+}
+
 function clearDrawings() {
   $("grasps").replaceChildren();
-  $("mask").hidden = true; $("model").hidden = true;
+  if (state.task) { state.task.mask = null; state.task.points = null; }
+  drawOverlays();
   state.grasps = []; state.cloud = null; state.scene = null;
   drawCloud();
 }
@@ -268,14 +287,21 @@ function drawGrasps(grasps) {
   }
 }
 
+// Binary arrays as the console sends them (drawing.py): little-endian, base64.
+function unpack(b64, Type) {
+  const text = atob(b64), bytes = new Uint8Array(text.length);
+  for (let i = 0; i < text.length; i++) bytes[i] = text.charCodeAt(i);
+  return new Type(bytes.buffer);
+}
+function unpackCloud(c) { return { frame: c.frame, total: c.total, xyz: unpack(c.xyz_f32, Float32Array) }; }
+
 // A turntable view of the clouds (orthographic): enough to judge the grasps around the object.
 function drawCloud() {
   const canvas = $("cloud"), ctx = canvas.getContext("2d");
   ctx.fillStyle = "#101010"; ctx.fillRect(0, 0, canvas.width, canvas.height);
-  const pts = [...(state.scene ? state.scene.points_m : []), ...(state.cloud ? state.cloud.points_m : [])];
-  if (!pts.length) { $("cloud-summary").textContent = "no cloud yet"; return; }
-  const centre = [0, 1, 2].map((i) => (state.cloud || state.scene).points_m.reduce((s, p) => s + p[i], 0) /
-    (state.cloud || state.scene).points_m.length);
+  const main = state.cloud || state.scene;
+  if (!main) { $("cloud-summary").textContent = "no cloud yet"; return; }
+  const centre = [0, 1, 2].map((i) => { let s = 0; for (let k = i; k < main.xyz.length; k += 3) s += main.xyz[k]; return 3 * s / main.xyz.length; });
   const cy = Math.cos(state.yaw), sy = Math.sin(state.yaw), cp = Math.cos(state.pitch), sp = Math.sin(state.pitch);
   const view = (p) => {
     const x = p[0] - centre[0], y = p[1] - centre[1], z = p[2] - centre[2];
@@ -284,9 +310,17 @@ function drawCloud() {
   };
   const scale = canvas.height / 0.35;   // 35 cm across
   const toPx = (p) => { const [u, v] = view(p); return [canvas.width / 2 + u * scale, canvas.height / 2 + v * scale]; };
-  const dot = (p, colour) => { const [u, v] = toPx(p); ctx.fillStyle = colour; ctx.fillRect(u - 1, v - 1, 2, 2); };
-  if (state.scene) state.scene.points_m.forEach((p) => dot(p, "#7a7a7a"));
-  if (state.cloud) state.cloud.points_m.forEach((p) => dot(p, "#4da3ff"));
+  const dots = (c, colour) => {   // toPx written out: thousands of points per frame
+    ctx.fillStyle = colour;
+    const x0 = canvas.width / 2, y0 = canvas.height / 2, p = c.xyz;
+    for (let k = 0; k < p.length; k += 3) {
+      const x = p[k] - centre[0], y = p[k + 1] - centre[1], z = p[k + 2] - centre[2];
+      const yr = sy * x + cy * y;
+      ctx.fillRect(x0 + (cy * x - sy * y) * scale - 1, y0 - (cp * z - sp * yr) * scale - 1, 2, 2);
+    }
+  };
+  if (state.scene) dots(state.scene, "#7a7a7a");
+  if (state.cloud) dots(state.cloud, "#4da3ff");
   for (const g of state.grasps) {
     ctx.strokeStyle = g.colour; ctx.lineWidth = 2; ctx.setLineDash(g.which === "initial" ? [6, 4] : []);
     for (const box of g.boxes) {
@@ -303,7 +337,7 @@ function drawCloud() {
   if (state.cloud) parts.push(`object cloud: ${state.cloud.total} points`);
   if (state.scene) parts.push(`scene: ${state.scene.total} points`);
   for (const g of state.grasps) parts.push(`${g.which} grasp at (${g.position_m.map((c) => c.toFixed(3)).join(", ")}) m`);
-  $("cloud-summary").textContent = parts.join("; ") + (pts.length ? " (points thinned for display)" : "");
+  $("cloud-summary").textContent = parts.join("; ") + " (points thinned for display)";
 }
 
 (function turntable() {
