@@ -253,6 +253,23 @@ def test_switch_scanning_reaches_the_controls_and_points_at_the_image(page):
     assert highlighted() is None
 
 
+def test_a_tablet_selects_by_touch(browser, console):
+    tablet = browser.new_context(has_touch=True, is_mobile=True, viewport={"width": 1024, "height": 768})
+    try:
+        page = tablet.new_page()
+        page.goto(console)
+        page.wait_for_function("window.consoleState.liveFrame !== null")
+        box = page.locator("#view").bounding_box()
+        page.tap("#view", position={"x": box["width"] / 2, "y": box["height"] / 3})
+        expect(page.locator("#pick")).to_be_enabled()
+        selected = page.evaluate("window.consoleState.selected")
+        w, h = page.evaluate("[window.consoleState.image.w, window.consoleState.image.h]")
+        assert abs(selected["u"] - w / 2) <= 1 and abs(selected["v"] - h / 3) <= 1
+        assert page.locator("#stop").bounding_box()["height"] >= 72   # large targets on a small screen too
+    finally:
+        tablet.close()
+
+
 def test_a_dead_service_shows_within_a_second(page, system):
     row = page.locator("#services tr[data-service='detect'] td.dead")
     expect(row).to_have_count(0)
