@@ -22,7 +22,7 @@ from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, Conf
 from schemas.vision import (DetectReply, DetectRequest, LocateReply, LocateRequest, ObjectsReply, ObjectsRequest,
                             SceneReply, SceneRequest, SegmentReply, SegmentRequest)
 from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
-                            TeleopInput, ViewRequest)
+                            ReleaseReply, ReleaseRequest, TeleopInput, ViewRequest)
 from schemas.quality import QualityReply, QualityRequest, RefineReply, RefineRequest
 from schemas.sensing import RGBDFrame
 from schemas.service import Health, HealthRequest
@@ -146,6 +146,8 @@ ARM_COMMAND = QuerySpec("arm", "command", ArmCommand, ArmCommandReply,
 ARM_STATE = TopicSpec("arm", "state", ArmState, "the arm and gripper, at 100 Hz or more", control=True)
 MOTION_EXECUTE = QuerySpec("motion", "execute", ExecuteRequest, ExecuteReply,
                            "execute a grasp: open, pre-grasp, approach, close, lift")
+MOTION_RELEASE = QuerySpec("motion", "release", ReleaseRequest, ReleaseReply,
+                           "put the held object down where it was picked: down to the grasp, open, retreat")
 MOTION_VIEW = QuerySpec("motion", "view", ViewRequest, ArmState, "move the hand camera to a predefined view pose")
 MOTION_STOP = QuerySpec("motion", "stop", MotionStopRequest, MotionStopReply,
                         "stop whatever the motion service is doing and brake the arm")
@@ -160,7 +162,8 @@ SIM_GROUND_TRUTH = QuerySpec("sim", "ground_truth", GroundTruthRequest, GroundTr
 #: Every query of the system, by (service, name). Issues add their queries here.
 QUERIES: tuple[QuerySpec, ...] = tuple(health(s) for s in SERVICES) + (
     VISION_SEGMENT, VISION_SCENE, VISION_LOCATE, VISION_FRAMES, VISION_OBJECTS, DETECT_GRASPS, QUALITY, REFINE_GRASP,
-    ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), camera_frames_by_id(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST, SIM_RESET, SIM_GROUND_TRUTH)
+    ORCHESTRATOR_TASK, ORCHESTRATOR_CONFIRM, ORCHESTRATOR_CANCEL, camera_capture(), camera_frames_by_id(), ARM_COMMAND, MOTION_EXECUTE, MOTION_VIEW, MOTION_STOP, MOTION_ASSIST,
+    MOTION_RELEASE, SIM_RESET, SIM_GROUND_TRUTH)
 
 #: Every publication of the system.
 TOPICS: tuple[TopicSpec, ...] = (camera_frames(), ARM_STATE, MOTION_TELEOP, MOTION_ASSIST_STATE, ORCHESTRATOR_EVENTS)

@@ -43,6 +43,27 @@ class ExecuteReply(Message):
     stages: list[StageTime]
 
 
+class ReleaseRequest(Message):
+    """Put the held object down: back down to the grasp it was picked with (the object goes back
+    where it was), open, retreat along the approach to the pre-grasp pose. With no grasp to go back
+    to (none executed, or the gripper holds nothing), the gripper opens where it is."""
+
+    schema_name = "hitl.ReleaseRequest"
+    schema_version = 1
+
+
+class ReleaseReply(Message):
+    schema_name = "hitl.ReleaseReply"
+    schema_version = 1
+
+    placed: bool
+    """The arm went back down to the remembered grasp pose before opening."""
+    message: str
+    """What was done, and why not more (no remembered grasp, nothing held)."""
+    gripper_width_m: float = Field(ge=0)
+    stages: list[StageTime]
+
+
 class ViewRequest(Message):
     """Move the hand camera to one of the predefined view poses used for scanning."""
 

@@ -45,13 +45,13 @@ class TaskRequest(Message):
 
 class TaskReply(Message):
     schema_name = "hitl.TaskReply"
-    schema_version = 1
+    schema_version = 2   # 2: success no longer true on path b2
 
     task_id: int
     path: Path
     success: bool
-    """The gripper holds the object after the lift (paths a, b1, known); for b2, the assisted
-    control was started."""
+    """The gripper holds the object after the lift. Path b2 (the assisted control started: no grasp
+    was executed) is never a success; its message says so."""
     message: str
     stages: list[StageTime]
     name: str | None = None

@@ -20,6 +20,7 @@ from schemas.base import Message
 from schemas.errors import CallTimeout, DecodeError, ErrorCode, ErrorReply, RemoteError, Unavailable
 from schemas.keys import QuerySpec
 from services.common import shm as shm_payloads
+from services.common.zerror import zenoh_message
 
 R = TypeVar("R", bound=Message)
 
@@ -63,6 +64,6 @@ def _error_from(payload: bytes, key: str, timeout_s: float) -> Exception:
         return RemoteError(codec.decode(payload, ErrorReply))
     except DecodeError:
         # An error from something that does not speak our schema (a foreign queryable, zenoh itself).
-        text = payload[:500].decode("utf-8", "replace")
+        text = zenoh_message(payload[:500].decode("utf-8", "replace"))
         return RemoteError(ErrorReply(code=ErrorCode.INTERNAL, message=f"untyped error from {key}: {text}",
                                       detail={"key": key}))

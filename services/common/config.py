@@ -32,6 +32,7 @@ from schemas.codec import DEFAULT_MAX_PAYLOAD_BYTES
 from schemas.keys import DEFAULT_ROBOT, check_chunk
 from services.common.security import OPERATOR, Credentials
 from services.common.shm import ShmSettings
+from services.common.zerror import zenoh_message
 
 #: Where a service looks for its router when no Zenoh flag says otherwise.
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -109,7 +110,7 @@ def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait
     try:
         conf = zenoh.Config.from_file(str(args.config)) if args.config else zenoh.Config()
     except Exception as exc:  # zenoh raises its own error type for unreadable or invalid files
-        raise ConfigError(f"cannot read zenoh config {args.config}: {exc}") from None
+        raise ConfigError(f"cannot read zenoh config {args.config}: {zenoh_message(exc)}") from None
     mode = args.mode or (None if args.config else default_mode)
     connect = list(args.connect)
     if mode == "client" and not connect and not args.config:
@@ -134,7 +135,7 @@ def zenoh_config(args: argparse.Namespace, *, default_mode: str = "client", wait
         try:
             conf.insert_json5(path, value)
         except Exception as exc:
-            raise ConfigError(f"bad zenoh setting {path} = {value}: {exc}") from None
+            raise ConfigError(f"bad zenoh setting {path} = {value}: {zenoh_message(exc)}") from None
     if getattr(args, "tls", None):
         try:
             Credentials(args.tls, args.principal or default_principal).apply(conf, listen=mode == "router")

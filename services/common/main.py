@@ -11,6 +11,7 @@ from services.common.config import (ConfigError, ServiceConfig, add_settings_fla
                                     settings_json, zenoh_config)
 from services.common.security import warn_if_plain
 from services.common.service import Service, setup_logging
+from services.common.zerror import zenoh_message
 
 C = TypeVar("C", bound=ServiceConfig)
 
@@ -51,6 +52,6 @@ def service_main(name: str, description: str, *, config_type: type[ServiceConfig
     try:
         service.run()
     except zenoh.ZError as exc:  # a Zenoh config it cannot use: exit, and let the supervisor retry
-        service.log.error("cannot reach the Zenoh network: %s", exc)
+        service.log.error("cannot reach the Zenoh network: %s", zenoh_message(exc))
         return 1
     return 0

@@ -46,10 +46,11 @@ HEALTH = "*/health"
 #: three inputs of sec. 7.2 go to motion.
 OPERATOR_PUBLISHES = (keys.MOTION_TELEOP,)
 #: Services the operator may not call at will: the arm (only motion commands it) and motion, of
-#: which it may use only what the CLI's snapshot and teleop need (grasps are executed by the
+#: which it may use only what the CLI's snapshot, teleop and release need (grasps are executed by the
 #: orchestrator, after the operator's confirm).
 NOT_FOR_OPERATOR = (keys.ARM_COMMAND.service, keys.MOTION_EXECUTE.service)
-OPERATOR_MOTION = tuple(f"{q.service}/{q.name}" for q in (keys.MOTION_VIEW, keys.MOTION_ASSIST, keys.MOTION_STOP))
+OPERATOR_MOTION = tuple(f"{q.service}/{q.name}" for q in (keys.MOTION_VIEW, keys.MOTION_ASSIST, keys.MOTION_STOP,
+                                                                 keys.MOTION_RELEASE))
 #: What the viewer may read (relative to ``hitl/<robot>/``).
 VIEWER_READS = (f"{keys.ORCHESTRATOR_EVENTS.service}/{keys.ORCHESTRATOR_EVENTS.name}", "camera/*/rgbd")
 

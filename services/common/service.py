@@ -39,6 +39,7 @@ from schemas.service import Health, HealthRequest
 from services import __version__
 from services.common.config import ServiceConfig
 from services.common.shm import ShmPayloads, zenoh_shm_enabled
+from services.common.zerror import zenoh_message
 
 Handler = Callable[[Any], Message]
 
@@ -280,8 +281,8 @@ class Service:
             self._reply_error(query, key, exc.to_reply(), start)
             return
         except Exception as exc:  # a bug in a handler must not silence the service: answer `internal`
-            self.log.error("%s: handler failed\n%s", key, traceback.format_exc())
-            error = ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {exc}",
+            self.log.error("%s: handler failed\n%s", key, zenoh_message(traceback.format_exc()))
+            error = ErrorReply(code=ErrorCode.INTERNAL, message=f"{type(exc).__name__}: {zenoh_message(exc)}",
                                detail={"service": self.name, "key": key})
             self._reply_error(query, key, error, start)
             return

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import zenoh
 import zenoh.shm as zshm
 
+from services.common.zerror import zenoh_message
+
 log = logging.getLogger("hitl.shm")
 
 
@@ -71,7 +73,7 @@ class ShmPayloads:
             buffer = self._pool().alloc((size, zshm.AllocAlignment.ALIGN_1_BYTE),
                                         zshm.GarbageCollect(zshm.Defragment()))
         except zenoh.ZError as exc:  # the pool is full of buffers receivers still hold
-            log.debug("shared memory pool full (%s): %d B sent as bytes", exc, size)
+            log.debug("shared memory pool full (%s): %d B sent as bytes", zenoh_message(exc), size)
             return data
         buffer[:] = data
         self.shm_payloads += 1
@@ -84,7 +86,7 @@ class ShmPayloads:
                     self._provider = zshm.ShmProvider.default_backend(self.settings.pool_bytes)
                 except zenoh.ZError as exc:  # no /dev/shm, or too small: bytes from now on
                     self.active = False
-                    log.warning("no shared memory provider (%s): large payloads go as bytes", exc)
+                    log.warning("no shared memory provider (%s): large payloads go as bytes", zenoh_message(exc))
                     raise
             return self._provider
 

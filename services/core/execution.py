@@ -149,3 +149,65 @@ def execute_grasp(driver: ArmDriver, T_base_grasp: np.ndarray, arm: ArmDescripti
     result.gripper_width_m = final.gripper_width_m
     result.holding = bool(closed.object_detected and final.gripper_width_m > arm.holding_min_width_m)
     return result
+
+
+#: The stages of putting an object back down, in order (``release_grasp``).
+RELEASE_STAGES = ("transit", "lower", "open", "retreat")
+
+
+@dataclass(frozen=True)
+class ReleasePlan:
+    """The waypoints of putting a held object back where ``T_grasp`` picked it (T_base_gripper)."""
+
+    T_up: np.ndarray        # the start pose raised to the transit height
+    T_over: np.ndarray      # above the lifted grasp pose, at the transit height
+    T_lift: np.ndarray      # the grasp pose raised by the lift height: where the pick left the object
+    T_grasp: np.ndarray
+    T_pregrasp: np.ndarray  # back along the approach: where the gripper retreats to
+
+    def poses(self) -> tuple[np.ndarray, ...]:
+        return self.T_up, self.T_over, self.T_lift, self.T_grasp, self.T_pregrasp
+
+
+def release_plan(T_base_start: np.ndarray, T_base_grasp: np.ndarray, arm: ArmDescription) -> ReleasePlan:
+    """The way back down: the object hangs under the gripper, so it comes down along the line it
+    was lifted on (straight down onto the grasp pose), never sideways near the table."""
+    T_grasp = np.array(T_base_grasp, dtype=float)
+    T_lift = T_grasp.copy()
+    T_lift[2, 3] += arm.lift_height_m
+    transit_z = max(arm.transit_height_m, float(T_lift[2, 3]), float(T_base_start[2, 3]))
+    return ReleasePlan(at_height(T_base_start, transit_z), at_height(T_lift, transit_z), T_lift, T_grasp,
+                       pregrasp_pose(T_grasp, arm.pregrasp_distance_m))
+
+
+def release_grasp(driver: ArmDriver, T_base_grasp: np.ndarray, arm: ArmDescription, stop: threading.Event) -> Execution:
+    """Put the object held by the grasp ``T_base_grasp`` back where it was picked: rise to the transit
+    height, travel over the grasp, go down to the lifted pose and slowly (the lift speed) onto the
+    grasp pose, open, and retreat along the approach to the pre-grasp pose. Every waypoint is checked
+    before anything moves; every wait has its timeout and honours ``stop``. ``holding`` of the result:
+    the fingers still report an object after opening (they should not)."""
+    path = release_plan(driver.state().T_base_gripper.matrix(), T_base_grasp, arm)
+    for T in path.poses():
+        driver.check_pose(T)
+    result = Execution()
+    begin = time.monotonic()
+
+    @contextmanager
+    def stage(name: str) -> Iterator[None]:
+        t0 = time.monotonic()
+        yield
+        result.stages.append(StageTime(stage=name, seconds=time.monotonic() - t0, start_s=t0 - begin))
+
+    with stage("transit"):
+        for T in (path.T_up, path.T_over, path.T_lift):
+            driver.move_to(T, arm.transit_speed_mps, arm.move_timeout_s, stop)
+    with stage("lower"):
+        driver.move_to(path.T_grasp, arm.lift_speed_mps, arm.move_timeout_s, stop)
+    with stage("open"):
+        opened = driver.gripper("open", arm.gripper_timeout_s, stop)
+        driver.hold(arm.close_settle_s, stop)   # the object settles on the table before the fingers leave
+    with stage("retreat"):
+        final = driver.move_to(path.T_pregrasp, arm.approach_speed_mps, arm.move_timeout_s, stop)
+    result.gripper_width_m = final.gripper_width_m
+    result.holding = bool(opened.object_detected and final.object_detected)
+    return result

@@ -1,4 +1,5 @@
-"""The motion service's queries: execute a grasp, go to a view pose, assisted control, stop.
+"""The motion service's queries: execute a grasp, put the held object back down, go to a view pose,
+assisted control, stop.
 
 One operation at a time moves the arm (a second gets ``busy``); ``motion/stop`` is served on its
 own worker thread, so it cuts any operation short at once and brakes the arm.
@@ -10,6 +11,7 @@ import time
 from contextlib import contextmanager
 from typing import Iterator
 
+import numpy as np
 from pydantic import Field
 
 from schemas import keys
@@ -19,13 +21,13 @@ from schemas import codec
 from schemas.errors import BadRequest, Busy, HitlError
 from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.motion import (AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest,
-                            TeleopInput, ViewRequest)
+                            ReleaseReply, ReleaseRequest, StageTime, TeleopInput, ViewRequest)
 from services.common.config import ServiceConfig
 from services.common.frames import FrameTrust
 from services.common.service import Service, query_deadline
 from services.common.watch import ServiceWatch
 from services.core.arm import ArmDescription
-from services.core.execution import execute_grasp
+from services.core.execution import execute_grasp, release_grasp
 from services.core.frames import RGBD
 from services.motion.arm import STATE_SILENCE_S, ArmClient
 from services.motion.assisted import AssistedInputError, AssistParams, pregrasp_target
@@ -68,9 +70,12 @@ class Motion:
         self._busy = threading.Lock()
         self._stop = threading.Event()
         self._current: str | None = None
+        # T_base_gripper of the last executed grasp that holds its object: where release puts it back.
+        self._grasp: np.ndarray | None = None
         # Arm-moving queries: a second one while one runs is busy at once (not queued to run later).
         service.query(keys.MOTION_EXECUTE, self.execute, exclusive=True)
         service.query(keys.MOTION_VIEW, self.view, exclusive=True)
+        service.query(keys.MOTION_RELEASE, self.release, exclusive=True)
         service.query(keys.MOTION_STOP, self.stop)
         service.query(keys.MOTION_ASSIST, self.assist, exclusive=True)
         self._assist_state = service.publisher(keys.MOTION_ASSIST_STATE)
@@ -152,9 +157,33 @@ class Motion:
         if pose.parent != FRAME_BASE:
             raise BadRequest(f"the grasp must be in the {FRAME_BASE!r} frame, got {pose.parent!r}", field="grasp.pose.parent")
         with self._operation("execute"):
+            self._grasp = None   # from here on, whatever is in the hand is not the last grasp's
             result = execute_grasp(self.arm, pose.matrix(), self.config.arm, self._stop, lift_m=request.lift_m,
                                    hold_s=request.hold_s)
+            self._grasp = pose.matrix() if result.holding else None
         return ExecuteReply(holding=result.holding, gripper_width_m=result.gripper_width_m, stages=result.stages)
+
+    def release(self, _: ReleaseRequest) -> ReleaseReply:
+        """Put the held object back where the last grasp picked it, or open where the arm is when
+        there is no such grasp or nothing is held; bounded and interruptible like every motion."""
+        with self._operation("release"):
+            state = self.arm.state()
+            if self._grasp is None or not state.object_detected:
+                why = ("no executed grasp holds an object" if self._grasp is None
+                       else "the gripper holds nothing")
+                start = time.monotonic()
+                opened = self.arm.gripper("open", self.config.arm.gripper_timeout_s, self._stop)
+                self._grasp = None
+                return ReleaseReply(placed=False, message=f"opened the gripper where it is: {why}, so there is "
+                                    "nowhere to put it back", gripper_width_m=opened.gripper_width_m,
+                                    stages=[StageTime(stage="open", seconds=time.monotonic() - start)])
+            result = release_grasp(self.arm, self._grasp, self.config.arm, self._stop)
+            self._grasp = None   # a stop or failure above keeps it, so a second release can finish the job
+        message = ("put the object back down where it was picked, opened the gripper and retreated to the "
+                   "pre-grasp pose")
+        if result.holding:
+            message += "; the fingers still report an object"
+        return ReleaseReply(placed=True, message=message, gripper_width_m=result.gripper_width_m, stages=result.stages)
 
     def view(self, request: ViewRequest) -> ArmState:
         if request.index >= len(self.config.view_poses):
@@ -176,6 +205,7 @@ class Motion:
         except AssistedInputError as exc:
             raise BadRequest(str(exc), field=exc.field) from None
         self._claim("assist")  # held by the session's thread until it ends
+        self._grasp = None     # the user drives the arm now: the last grasp no longer says where the object was
         session = AssistSession(self.arm, target, self._stop, self._assist_state.put, self.config.assist)
         self._session = session
 

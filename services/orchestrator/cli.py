@@ -7,6 +7,8 @@
     hitl status                                                        live services and the arm
     hitl snapshot --out view0.png                                      the image that pick pixels refer to
     hitl teleop [--at U,V]                                             assisted velocity control from the keyboard
+    hitl release                                                       put the held object back down where it was picked
+    hitl sim reset [--seed N] [--objects a,b,c] [--placement P]        a new scene in the simulated world
     hitl demo [--keep]                                                 router + every service, shown alive
 
 Every subcommand but ``router`` and ``demo`` takes the Zenoh flags of ``services.common.config``
@@ -31,16 +33,22 @@ import zenoh
 
 from schemas import codec, keys
 from schemas.driver import ArmState, CaptureRequest, RGBDBurst
-from schemas.motion import ViewRequest
+from schemas.motion import ReleaseReply, ReleaseRequest, ViewRequest
+from schemas.sim import SimReset, SimScene
 from schemas.errors import CallTimeout, DecodeError, RemoteError, Unavailable
 from schemas.orchestrator import TaskRequest
 from services.common.client import call
 from services.common.config import ConfigError, add_zenoh_flags, pixel_arg, zenoh_config
 from services.common.router import DEFAULT_ROUTER_CONFIG, locators, open_router, router_config
 from services.common.security import Credentials, access_control, plain_endpoints
+from services.common.zerror import zenoh_message
 from services.orchestrator.live import live_services
 
 EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
+
+#: Longest a release may take (s): a transit, the way down, opening and the retreat, each bounded
+#: by the arm's own timeouts; this only bounds the wait for the reply.
+RELEASE_TIMEOUT_S = 120.0
 
 #: Arrays up to this many elements are printed in full by ``hitl call``; larger ones are summarized.
 PRINT_ARRAY_MAX_ELEMENTS = 64
@@ -93,9 +101,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
 
-    p = sub.add_parser("teleop", help="drive the assisted velocity control (sec. 7.2) from the keyboard")
+    from services.orchestrator.teleop import key_list
+    p = sub.add_parser("teleop", help="drive the assisted velocity control (sec. 7.2) from the keyboard",
+                       epilog=key_list() + "\n(what each channel does in each mode is printed when it starts)",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--at", type=pixel_arg, default=None, metavar="U,V",
                    help="start it on this pixel of view pose 0's image (else join a running session)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
+    p = sub.add_parser("release", help="put the held object back down where it was picked (else open the gripper)")
+    p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
+    add_zenoh_flags(p)
+
+    p = sub.add_parser("sim", help="the simulated world's own commands")
+    sim_sub = p.add_subparsers(dest="sim_command", required=True)
+    p = sim_sub.add_parser("reset", help="lay out a new scene (the same seed gives the same scene)")
+    p.add_argument("--seed", type=seed_arg, default=None, help="the scene's seed, 0 or more (default: a new one)")
+    p.add_argument("--objects", type=object_list, default=None, metavar="A,B,C",
+                   help="library names (python -m services.sim objects) or registered user objects "
+                        "(default: three drawn from the demo's objects)")
+    p.add_argument("--placement", choices=("random", "center"), default="random",
+                   help="random: seeded positions and yaws; center: one object at the table centre")
     p.add_argument("--robot", default=keys.DEFAULT_ROBOT)
     add_zenoh_flags(p)
 
@@ -124,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
             return status(args)
         if args.command == "snapshot":
             return snapshot(args)
+        if args.command == "release":
+            return release(args)
+        if args.command == "sim":
+            return sim_reset(args)
         if args.command == "teleop":
             from services.orchestrator.teleop import run_teleop
             with zenoh.open(zenoh_config(args)) as session:
@@ -143,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hitl {args.command}: {exc}", file=sys.stderr)
         return EXIT_TIMEOUT
     except zenoh.ZError as exc:  # raised by zenoh.open when no router answers at the endpoints
-        print(f"hitl {args.command}: cannot reach the Zenoh network: {exc}", file=sys.stderr)
+        print(f"hitl {args.command}: cannot reach the Zenoh network: {zenoh_message(exc)}", file=sys.stderr)
         return EXIT_UNAVAILABLE
 
 
@@ -165,7 +196,7 @@ def run_router(args: argparse.Namespace) -> int:
             acl = access_control(described.services, described.machines)
         session = open_router(args.config, args.listen or None, args.connect or None, credentials, acl)
     except Exception as exc:  # zenoh reports a bad file or a busy port with its own error type
-        print(f"hitl router: error: {exc}", file=sys.stderr)
+        print(f"hitl router: error: {zenoh_message(exc)}", file=sys.stderr)
         return EXIT_USAGE
     with session:
         plain = plain_endpoints(router_config(args.config, args.listen or None, args.connect or None))
@@ -237,6 +268,45 @@ def status(args: argparse.Namespace) -> int:
           f"opening {s.gripper_width_m * 1000:.1f} mm{', holding something' if s.object_detected else ''}"
           f"{', PROTECTIVE STOP' if s.protective_stop else ''}")
     return rc
+
+
+def seed_arg(text: str) -> int:
+    seed = int(text)
+    if seed < 0:
+        raise argparse.ArgumentTypeError(f"a seed is 0 or more, got {seed}")
+    return seed
+
+
+def object_list(text: str) -> list[str]:
+    """``--objects a,b,c``: names separated by commas, none empty."""
+    names = [name.strip() for name in text.split(",")]
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"want names separated by commas, got {text!r}")
+    return names
+
+
+def release(args: argparse.Namespace) -> int:
+    with zenoh.open(zenoh_config(args)) as session:
+        reply = call(session, keys.MOTION_RELEASE.key(keys.check_chunk(args.robot, "robot")), ReleaseRequest(),
+                     ReleaseReply, RELEASE_TIMEOUT_S)
+    print(f"{reply.message}; gripper open {reply.gripper_width_m * 1000:.1f} mm")
+    return EXIT_OK
+
+
+def sim_reset(args: argparse.Namespace) -> int:
+    from services.orchestrator.demo import DEMO_OBJECTS, scene_objects
+
+    seed = int(np.random.default_rng().integers(0, 10_000)) if args.seed is None else args.seed
+    objects = args.objects if args.objects is not None else scene_objects(seed)
+    try:
+        request = SimReset(seed=seed, objects=objects, placement=args.placement)
+    except ValueError as exc:   # pydantic's ValidationError: a negative seed, too many objects
+        raise ConfigError(f"bad scene: {exc}") from None
+    with zenoh.open(zenoh_config(args)) as session:
+        scene = call(session, keys.SIM_RESET.key(keys.check_chunk(args.robot, "robot")), request, SimScene, 60)
+    names = ", ".join(f"{o.instance_id} = {o.name}" for o in scene.objects) or "no objects"
+    print(f"scene (seed {seed}, {args.placement}): {names}{'' if scene.at_rest else ' (not all at rest yet)'}")
+    return EXIT_OK
 
 
 def call_command(args: argparse.Namespace) -> int:

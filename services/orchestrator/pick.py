@@ -187,8 +187,12 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        say(f"{'success' if reply.success else 'failed'} on path {reply.path}: {reply.message}")
+        if reply.path == "b2":   # no grasp was executed: the message says why and what to do now
+            say(f"{reply.message} (path b2)")
+        else:
+            say(f"{'success' if reply.success else 'failed'} on path {reply.path}: {reply.message}")
         if "translation_m" in result:
             say(f"object moved {result['translation_m'] * 1000:.1f} mm, turned {result['rotation_deg']:.1f} deg, "
                 f"tilted {result['tilt_m'] * 1000:.1f} mm while the gripper closed")
-    return 0 if reply.success else 1
+    # Success is the gripper holding the object; only an explicit --assisted asked for path b2.
+    return 0 if reply.success or (request.assisted and reply.path == "b2") else 1

@@ -1,11 +1,9 @@
 """``hitl teleop``: drive the assisted velocity control (sec. 7.2) from the keyboard.
 
-Keys (each press holds its channel for ``KEY_HOLD_S``; keep the key down to keep it held):
-
-    c1: a (-1)  d (+1)      c2: w (-1)  s (+1)      c3: q (-1)  e (+1)      x or Esc: stop and quit
-
-What each channel does depends on the mode (pre-grasp, direction, finetune, final); the current
-mode and its hint are printed as they change. Without a terminal (stdin is a pipe), each line
+The keys and what each channel does in each mode are printed when it starts (:func:`key_help`):
+a/d, w/s and q/e are -1/+1 of the channels c1, c2 and c3, each press holding its channel for
+``KEY_HOLD_S`` (key repeat keeps it held); x or Esc stops the arm and quits. The current mode and
+its hint are printed as they change. Without a terminal (stdin is a pipe), each line
 ``c1 c2 c3`` (e.g. ``0 0 1``) is held until the next line; end of input stops.
 Inputs are published at ``PUBLISH_HZ``; the motion service treats inputs older than 0.3 s as
 released, so a dead keyboard or link stops the arm.
@@ -30,6 +28,27 @@ KEY_HOLD_S = 0.3
 PUBLISH_HZ = 20.0
 KEYMAP = {"a": (0, -1), "d": (0, 1), "w": (1, -1), "s": (1, 1), "q": (2, -1), "e": (2, 1)}
 QUIT_KEYS = {"x", "\x1b", "\x03"}
+
+
+def key_list() -> str:
+    """The keys and the hold time (also ``hitl teleop --help``)."""
+    keys_of = {channel: {value: key for key, (c, value) in KEYMAP.items() if c == channel} for channel in range(3)}
+    lines = [f"keys (each press holds its channel for {KEY_HOLD_S:g} s; keep the key down to keep holding it):"]
+    lines += [f"  c{c + 1}:  {keys_of[c][-1]} = -1   {keys_of[c][1]} = +1" for c in range(3)]
+    lines += ["  x or Esc: stop the arm and quit"]
+    return "\n".join(lines)
+
+
+def key_help() -> str:
+    """The key list, the hold time and the modes, as ``hitl teleop`` prints them when it starts."""
+    from services.motion.assisted.controller import NOTES, Mode   # the modes' own notes: one place
+
+    lines = [key_list(), "what the channels do in each mode:"]
+    lines += [f"  {mode:<9} {NOTES[note]}" for mode, note in (("pregrasp", "select"), ("pregrasp", "move"),
+                                                             (str(Mode.DIRECTION), Mode.DIRECTION),
+                                                             (str(Mode.FINETUNE), Mode.FINETUNE),
+                                                             (str(Mode.FINAL), Mode.FINAL))]
+    return "\n".join(lines)
 
 
 class Inputs:
@@ -99,7 +118,7 @@ def run_teleop(session: zenoh.Session, robot: str, pixel_uv: tuple[float, float]
 
 
 def read_keys(inputs: Inputs, done: threading.Event) -> None:
-    print(__doc__.split("\n\n")[1], flush=True)
+    print(key_help(), flush=True)
     fd = sys.stdin.fileno()
     saved = termios.tcgetattr(fd)
     try:

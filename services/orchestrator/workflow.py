@@ -47,6 +47,9 @@ from services.orchestrator.remote import Remote
 
 T = TypeVar("T")
 
+#: A task's message when the gripper holds the object: the only successful end (TaskReply.success).
+HOLDING = "holding the object"
+
 
 class Stage(StrEnum):
     SCAN = "scan"
@@ -201,7 +204,7 @@ class Workflow:
             timer.start()
         try:
             message = self._run(task)
-            success = task.path == "b2" or message == "holding the object"
+            success = message == HOLDING   # the gripper holds the object; b2 executed no grasp
         except HitlError as exc:
             self._stop_arm()
             exc.detail.setdefault("task_id", task.task_id)
@@ -388,7 +391,7 @@ class Workflow:
         with self._stage(task, Stage.EXECUTE) as shown:
             done = self._call(task, keys.MOTION_EXECUTE, ExecuteRequest(grasp=refined.refined), self.timeouts.execute_s)
             shown["message"] = "holding" if done.holding else "not holding"
-        return "holding the object" if done.holding else "the gripper closed on nothing"
+        return HOLDING if done.holding else "the gripper closed on nothing"
 
     def _confirm(self, task: Task, refined: RefineReply) -> bool:
         if task.request.auto_confirm:
@@ -415,7 +418,7 @@ class Workflow:
         task.path = "b2"
         with self._stage(task, Stage.ASSIST, message=why):
             self._call(task, keys.MOTION_ASSIST, AssistRequest(frame=frame0, pixel_uv=pixel), self.timeouts.assist_s)
-        return f"assisted velocity control started ({why}): drive it with `hitl teleop`"
+        return f"no grasp executed ({why}); assisted velocity control started: drive it with `hitl teleop`"
 
     def _stop_arm(self) -> None:
         try:

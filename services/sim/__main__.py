@@ -5,6 +5,7 @@
     python -m services.sim objects
     python -m services.sim capture --objects mug,banana --seed 1 [--frames N] --out DIR [--overwrite]
     python -m services.sim export-models DIR [--objects mug,banana|all] [--seed S]
+    python -m services.sim known-objects --db DIR [--objects mug,banana|all]
     python -m services.sim generate --out DIR --scenes N --seed S [--size WxH] [--workers N] [--overwrite]
 
 A trial places the object at the table centre (x = 0.5, y = 0 in the base frame, its frame aligned
@@ -21,6 +22,7 @@ import argparse
 import functools
 import json
 import sys
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -140,6 +142,22 @@ def cmd_export_models(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_known_objects(args: argparse.Namespace) -> int:
+    from services.sim.known_objects import fill_database  # open3d: only this command needs it
+
+    names = sorted(LIBRARY) if args.objects == "all" else [n.strip() for n in args.objects.split(",")]
+    unknown = [n for n in names if n not in LIBRARY]
+    if unknown:
+        print(f"error: not library objects: {', '.join(unknown)} (python -m services.sim objects)", file=sys.stderr)
+        return 2
+    start = time.monotonic()
+    filled = fill_database(args.db, names)
+    added = [f for f in filled if f.added]
+    print(f"known objects in {args.db}: {len(added)} added ({', '.join(f'{f.name} {f.seconds:.2f} s' for f in added) or 'none'}), "
+          f"{len(filled) - len(added)} already there with the same mesh; {time.monotonic() - start:.2f} s", flush=True)
+    return 0
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
@@ -218,6 +236,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default="all", help="'all' or comma-separated names or mesh files (default: all)")
     p.add_argument("--seed", type=int, default=0, help="the scene seed the objects' sizes are drawn from")
     p.set_defaults(func=cmd_export_models)
+
+    p = sub.add_parser("known-objects", help="put library objects (their nominal sizes) in a known-object database")
+    p.add_argument("--db", type=Path, required=True, help="the database folder (the vision service's object_db)")
+    p.add_argument("--objects", default="all", help="'all' or comma-separated library names (default: all)")
+    p.set_defaults(func=cmd_known_objects)
 
     p = sub.add_parser("generate", help="write a domain-randomized data set (scene_NNNNNN.npz + manifest.json)")
     p.add_argument("--out", required=True, help="output folder")

@@ -266,6 +266,26 @@ LIBRARY: dict[str, Callable[[np.random.Generator], ObjectSpec]] = {
 }
 
 
+class _Midpoints:
+    """Stands in for a generator where a library object draws its parameters: every uniform draw
+    is the middle of its range, every integer draw the first choice (the palette's first colour)."""
+
+    def uniform(self, lo: float = 0.0, hi: float = 1.0, size=None):
+        return (lo + hi) / 2 if size is None else np.full(size, (lo + hi) / 2)
+
+    def integers(self, lo: int, hi: int | None = None, size=None):
+        first = 0 if hi is None else lo
+        return first if size is None else np.full(size, first)
+
+
+def nominal_object(name: str) -> ObjectSpec:
+    """A library object at the middle of each of its randomized ranges: the object a database of
+    known objects holds for scenes drawn from any seed (their sizes vary a few per cent about it)."""
+    if name not in LIBRARY:
+        raise KeyError(f"unknown library object {name!r}; known: {', '.join(sorted(LIBRARY))}")
+    return LIBRARY[name](_Midpoints())
+
+
 def is_mesh_path(name: str) -> bool:
     """Whether an object name is a mesh file path (by its suffix) rather than a library or config name."""
     return Path(name).suffix.lower() in MESH_SUFFIXES

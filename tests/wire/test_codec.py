@@ -16,7 +16,7 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, Pose
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, FramesRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
-from schemas.motion import AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, StageTime, TeleopInput, ViewRequest
+from schemas.motion import AssistRequest, AssistState, ExecuteReply, ExecuteRequest, MotionStopReply, MotionStopRequest, ReleaseReply, ReleaseRequest, StageTime, TeleopInput, ViewRequest
 from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
                                   WorkflowEvent)
 from schemas.quality import (CameraMask, CollisionBox, QualityReply, QualityRequest, QualitySummary, RefineReply,
@@ -95,6 +95,9 @@ EXAMPLES = {
     "hitl.ExecuteRequest": ExecuteRequest(grasp=Grasp(pose=pose(), width_m=0.05, score=0.5), lift_m=0.1, hold_s=1.0),
     "hitl.ExecuteReply": ExecuteReply(holding=True, gripper_width_m=0.03, stages=[StageTime(stage="close", seconds=0.8)]),
     "hitl.ViewRequest": ViewRequest(index=1),
+    "hitl.ReleaseRequest": ReleaseRequest(),
+    "hitl.ReleaseReply": ReleaseReply(placed=True, message="put it back", gripper_width_m=0.085,
+                                      stages=[StageTime(stage="open", seconds=0.5)]),
     "hitl.MotionStopRequest": MotionStopRequest(),
     "hitl.MotionStopReply": MotionStopReply(interrupted=["execute"]),
     "hitl.TeleopInput": TeleopInput(c1=1, c2=0, c3=-1),
