@@ -46,7 +46,8 @@ STARTUP_TIMEOUT_S = 30.0
 
 LOG_DIR = Path(__file__).resolve().parents[2] / "run" / "demo"
 #: The vision service's known-object database in the demo: the simulated objects, filled at start
-#: (``python -m services.sim known-objects``, which skips objects already there with the same mesh).
+#: (``python -m services.sim known-objects``, which skips objects already there with the same mesh)
+#: and rewritten by the simulated world with each scene's objects as it renders them.
 OBJECT_DB = LOG_DIR / "objects"
 #: How long filling the database may take (s): about 5 s for DEMO_OBJECTS from empty, on 2 busy cores.
 FILL_TIMEOUT_S = 120.0
@@ -126,7 +127,8 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | No
         try:
             for name, (module, holds) in processes.items():
                 log = open(LOG_DIR / f"{name}.log", "w")
-                db = ["--set", f"object_db={OBJECT_DB}"] if "vision" in holds else []
+                db = (["--set", f"object_db={OBJECT_DB}"] if "vision" in holds else []) + \
+                     (["--set", f"known_objects_db={OBJECT_DB}"] if "sim" in holds else [])
                 procs[name] = subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", f"robot={robot}",
                                                 *db], stdout=log, stderr=subprocess.STDOUT)
             expected = {service for _, services in processes.values() for service in services}

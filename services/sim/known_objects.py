@@ -1,10 +1,14 @@
 """The simulated objects in a known-object database (sec. 4.3): what ``hitl demo`` gives the vision
 service, so that ``hitl pick --object mug`` runs the known-object path on a fresh machine.
 
-Each library object goes in at the middle of its randomized ranges (``objects.nominal_object``),
-its model scanned from the very mesh the simulator renders (``meshes.mesh_of_spec``), with the
-model's principal-axis grasps. The entry's ``source`` names the mesh's digest, so a second fill skips
-every object whose mesh has not changed (scanning takes about 0.5 s an object on this machine).
+A library object's sizes are drawn anew for every scene, and a model a few per cent off the object
+is rejected (the camera "sees through" it), so the database must hold the very objects of the scene:
+the simulated world, given a database (its ``known_objects_db`` setting), writes each scene's
+library objects into it at every reset, their models scanned from the very meshes it renders
+(``meshes.mesh_of_spec``), with the models' principal-axis grasps. Before the first scene, the names
+alone go in at the middle of their ranges (``objects.nominal_object``), so that every name is known.
+An entry's ``source`` names its mesh's digest: a fill skips every object whose mesh is there already
+(scanning takes 0.4 to 0.9 s an object on this machine).
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from services.sim.meshes import mesh_of_spec
-from services.sim.objects import nominal_object
+from services.sim.objects import LIBRARY, ObjectSpec, nominal_object
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.database import META_FILE
 from services.vision.known.grasps import axis_grasps
@@ -32,13 +36,13 @@ class Filled:
     seconds: float
 
 
-def mesh_source(name: str) -> tuple[object, str]:
-    """The nominal object's mesh and the ``source`` an entry made from it carries."""
-    mesh = mesh_of_spec(nominal_object(name))
+def mesh_source(spec: ObjectSpec) -> tuple[object, str]:
+    """The object's mesh and the ``source`` an entry made from it carries."""
+    mesh = mesh_of_spec(spec)
     digest = hashlib.sha256()
     for array in (np.asarray(mesh.vertices, dtype="<f8"), np.asarray(mesh.triangles, dtype="<i8")):
         digest.update(np.ascontiguousarray(array).tobytes())
-    return mesh, f"sim:{name}:sha256:{digest.hexdigest()[:16]}"
+    return mesh, f"sim:{spec.name}:sha256:{digest.hexdigest()[:16]}"
 
 
 def stored_source(db: ObjectDatabase, name: str) -> str | None:
@@ -48,13 +52,20 @@ def stored_source(db: ObjectDatabase, name: str) -> str | None:
         return None
 
 
-def fill_database(root: str | Path, names: Sequence[str]) -> list[Filled]:
-    """Add every named library object to the database at ``root`` unless it holds the same mesh."""
+def fill_database(root: str | Path, objects: Sequence[str | ObjectSpec]) -> list[Filled]:
+    """Write each object (a library name: its nominal size) to the database at ``root``, unless it
+    holds the same mesh; objects that are no library object (a user's mesh) and names that occur
+    twice are left out."""
     db = ObjectDatabase(root)
+    specs = [nominal_object(o) if isinstance(o, str) else o for o in objects]
+    names = [s.name for s in specs]
     done = []
-    for name in names:
+    for spec in specs:
+        name = spec.name
+        if name not in LIBRARY or names.count(name) > 1:
+            continue
         start = time.monotonic()
-        mesh, source = mesh_source(name)
+        mesh, source = mesh_source(spec)
         added = stored_source(db, name) != source
         if added:
             model = model_from_mesh(mesh, label=source)

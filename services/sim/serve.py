@@ -77,6 +77,9 @@ class SimConfig(ServiceConfig):
     """Services whose disappearance stops the arm: whoever commands it."""
     objects_config: Path | None = None
     """TOML file of user mesh objects (see services/sim/objects.py)."""
+    known_objects_db: Path | None = None
+    """A known-object database (the vision service's ``object_db``) that every reset writes the
+    scene's library objects into, as rendered (services/sim/known_objects.py); unset: none."""
     frame_ring: FrameRingSettings = FrameRingSettings(capacity=32)
     """Captured frames kept for ``camera/hand/frames`` [choice: 32 > the largest burst, 30 frames]."""
     arm: ArmDescription = Field(default_factory=ArmDescription)
@@ -263,14 +266,28 @@ class SimDriver:
                 # The new scene's first state goes out before the reply: the arm jumped home and the
                 # clock restarted, and a reader must see that before its next command, not during it.
                 self._publish_state()
-                return truth, self.world.at_rest
+                return truth, self.world.at_rest, list(self.world.objects)
 
-            truth, at_rest = self.in_world(reset)
+            truth, at_rest, specs = self.in_world(reset)
         except sim_world.CommandError as exc:
             error = NotFound if "unknown" in str(exc).lower() else BadRequest
             raise error(str(exc), objects=request.objects) from None
+        if self.config.known_objects_db is not None:   # before the reply: a pick by name may follow at once
+            self._write_known_objects(specs)
         return SimScene(objects=[SimObject(instance_id=o.instance_id, name=o.name, class_name=o.class_name,
                                            category=o.category) for o in truth], at_rest=at_rest)
+
+    def _write_known_objects(self, specs: list) -> None:
+        from services.sim.known_objects import fill_database   # open3d: only with a database to fill
+
+        try:
+            filled = fill_database(self.config.known_objects_db, specs)
+        except Exception as exc:  # noqa: BLE001 - the scene is laid out; a failed model only leaves the database stale
+            log.warning("known objects not written to %s: %s", self.config.known_objects_db, exc)
+            return
+        added = [f"{f.name} ({f.seconds:.2f} s)" for f in filled if f.added]
+        if added:
+            log.info("known objects written to %s: %s", self.config.known_objects_db, ", ".join(added))
 
     def ground_truth(self, request: GroundTruthRequest) -> GroundTruth:
         def read() -> tuple:

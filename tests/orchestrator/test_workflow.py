@@ -21,10 +21,12 @@ from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
 from services.motion.wiring import MotionConfig
+from services.orchestrator.demo import DEMO_OBJECTS
+from services.sim.known_objects import fill_database
+from services.sim.meshes import mesh_of_spec
 from services.sim.world import scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.grasps import axis_grasps
-from services.sim.meshes import mesh_of_spec
 from tests.conftest import REPO, wait_for_token
 from tests.sim.test_sim_service import StateLog
 
@@ -37,17 +39,21 @@ IN_PROCESS = {"vision": vision_wiring, "refine": refine_wiring, "motion": motion
               "orchestrator": orchestrator_wiring}
 
 
-#: The known-object database holds the objects of this seeded scene (their sizes are drawn from the seed).
+#: The known-object database holds box_long of this seeded scene (its size drawn from the seed).
 KNOWN_SCENE, KNOWN_SEED = ["box_long", "mug"], 3
 
 
 @pytest.fixture(scope="module")
 def object_db(tmp_path_factory):
+    """The demo's database (the simulated objects at their nominal sizes, as `hitl demo` fills it),
+    with box_long replaced by the very one of the known scene."""
     root = tmp_path_factory.mktemp("objects")
-    db = ObjectDatabase(root)
-    for spec in scene_specs(KNOWN_SEED, KNOWN_SCENE):
-        model = model_from_mesh(mesh_of_spec(spec))
-        db.add(spec.name, model, grasps=axis_grasps(model))
+    filled = fill_database(root, DEMO_OBJECTS)
+    assert {f.name for f in filled if f.added} == set(DEMO_OBJECTS)
+    assert not any(f.added for f in fill_database(root, DEMO_OBJECTS))   # the second fill skips them all
+    spec = scene_specs(KNOWN_SEED, KNOWN_SCENE)[0]
+    model = model_from_mesh(mesh_of_spec(spec))
+    ObjectDatabase(root).add(spec.name, model, grasps=axis_grasps(model), overwrite=True)
     return root
 
 
@@ -251,6 +257,45 @@ def test_hitl_pick_asks_before_executing_and_a_no_vetoes(sim, sim_endpoint, dete
     call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
     assert "execute this grasp?" in result.stderr
     assert "path b2" in result.stdout and "vetoed" in result.stdout
+
+
+def test_hitl_pick_on_the_bare_table_executes_no_grasp_and_says_so(sim, sim_endpoint, detect):
+    call(sim, keys.SIM_RESET.key("demo"), SimReset(seed=1, objects=[]), SimScene, 30)
+    result = hitl(sim_endpoint, "pick", "--at", "320,240", "--yes")
+    call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
+    assert result.returncode == 1, result.stdout + result.stderr
+    last = result.stdout.strip().splitlines()[-1]
+    assert last.startswith("no grasp executed") and "assisted velocity control started" in last, last
+    assert "hitl teleop" in last and "path b2" in last and "success" not in result.stdout
+
+
+def test_hitl_sim_reset_pick_then_release_puts_the_object_back(sim, sim_endpoint, detect):
+    reset = hitl(sim_endpoint, "sim", "reset", "--seed", "8", "--objects", "box_cube,can")
+    assert reset.returncode == 0 and "1 = box_cube, 2 = can" in reset.stdout, reset.stdout + reset.stderr
+    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
+    truth = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30)
+    rows, cols = np.nonzero(truth.instance_ids == 1)
+    z0 = truth.objects[0].T_base_obj.position_m[2]
+    picked = hitl(sim_endpoint, "pick", "--at", f"{np.median(cols):.0f},{np.median(rows):.0f}", "--yes")
+    assert picked.returncode == 0 and "success on path a" in picked.stdout, picked.stdout + picked.stderr
+    assert object_z(sim) - z0 > 0.05
+    released = hitl(sim_endpoint, "release")
+    assert released.returncode == 0 and "put the object back down" in released.stdout, released.stdout + released.stderr
+    assert abs(object_z(sim) - z0) < 0.005                          # on the table again
+    status = hitl(sim_endpoint, "status")
+    assert "holding something" not in status.stdout and "arm:" in status.stdout
+
+
+def test_hitl_pick_by_name_runs_the_known_path_on_the_demos_database(sim, sim_endpoint, detect, object_db):
+    import json
+
+    scene_and_click(sim, ["mug", "box_cube"], seed=5)
+    # What the demo's simulated world does at each reset (its known_objects_db setting: tests/sim/test_sim_service.py).
+    assert {f.name for f in fill_database(object_db, scene_specs(5, ["mug", "box_cube"])) if f.added} == {"mug", "box_cube"}
+    result = hitl(sim_endpoint, "pick", "--object", "mug", "--yes", "--json")
+    doc = json.loads(result.stdout)
+    assert doc["path"] == "known" and "locate" in doc["stages_s"], doc
+    assert (result.returncode == 0) == doc["success"]
 
 
 def test_hitl_pick_needs_a_target(sim_endpoint, services):

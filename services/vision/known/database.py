@@ -116,7 +116,7 @@ class ObjectDatabase:
     def __init__(self, root: str | Path | None = None, *, accept: AcceptLimits = DEFAULT_ACCEPT):
         self.root = Path(root) if root is not None else default_root()
         self.accept = accept                # what the locators suggest accepting
-        self._locators: dict[str, KnownObjectLocator] = {}
+        self._locators: dict[str, tuple[int | None, KnownObjectLocator]] = {}   # name -> (entry's mtime, locator)
 
     def names(self) -> list[str]:
         if not self.root.is_dir():
@@ -185,10 +185,16 @@ class ObjectDatabase:
         self._locators.pop(name, None)
 
     def locator(self, name: str) -> KnownObjectLocator:
-        """The trained pose estimator of ``name``, kept for the next call (training costs 0.1 to 3 s).
-        An entry changed by another process is seen after ``ObjectDatabase`` is made anew."""
-        if name not in self._locators:
-            self._locators[name] = KnownObjectLocator(self.get(name).model, name=name, accept=self.accept)
-        return self._locators[name]
+        """The trained pose estimator of ``name``, kept for the next call (training costs 0.1 to 3 s)
+        while the entry stays as it is: one rewritten by another process (the simulated world writes
+        each scene's objects) is trained anew."""
+        try:
+            stamp = (self.root / name / META_FILE).stat().st_mtime_ns if name in self else None
+        except OSError:
+            stamp = None
+        kept = self._locators.get(name)
+        if kept is None or kept[0] != stamp:
+            kept = self._locators[name] = (stamp, KnownObjectLocator(self.get(name).model, name=name, accept=self.accept))
+        return kept[1]
 
 
