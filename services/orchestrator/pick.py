@@ -168,8 +168,11 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
         if not request.auto_confirm:
             print("execute this grasp? [y/N] ", end="", flush=True, file=sys.stderr)
             answer = sys.stdin.readline().strip().lower()
-        call(session, keys.ORCHESTRATOR_CONFIRM.key(robot), ConfirmRequest(task_id=event.task_id, accept=answer == "y"),
-             ConfirmReply, 5.0)
+        try:
+            call(session, keys.ORCHESTRATOR_CONFIRM.key(robot), ConfirmRequest(task_id=event.task_id, accept=answer == "y"),
+                 ConfirmReply, 5.0)
+        except HitlError as exc:   # the task ended meanwhile (its end is reported by the main thread)
+            print(f"hitl pick: the answer was not taken: {exc}", file=sys.stderr, flush=True)
 
     subscriber = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key(robot), on_event)
     start = time.monotonic()
