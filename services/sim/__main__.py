@@ -154,7 +154,7 @@ def cmd_known_objects(args: argparse.Namespace) -> int:
     filled = fill_database(args.db, names)
     added = [f for f in filled if f.added]
     print(f"known objects in {args.db}: {len(added)} added ({', '.join(f'{f.name} {f.seconds:.2f} s' for f in added) or 'none'}), "
-          f"{len(filled) - len(added)} already there with the same mesh; {time.monotonic() - start:.2f} s", flush=True)
+          f"{len(filled) - len(added)} already there; {time.monotonic() - start:.2f} s", flush=True)
     return 0
 
 

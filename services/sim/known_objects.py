@@ -53,10 +53,12 @@ def stored_source(db: ObjectDatabase, name: str) -> str | None:
 
 
 def fill_database(root: str | Path, objects: Sequence[str | ObjectSpec]) -> list[Filled]:
-    """Write each object (a library name: its nominal size) to the database at ``root``, unless it
-    holds the same mesh; objects that are no library object (a user's mesh) and names that occur
-    twice are left out."""
+    """Write each object to the database at ``root`` unless it holds the same mesh. An object given
+    by its library name goes in at its nominal size, and only where the database holds no simulated
+    mesh of that name (a scene's own, which a reset wrote, is the better model). Objects that are no
+    library object (a user's mesh) and names that occur twice are left out."""
     db = ObjectDatabase(root)
+    by_name = {o for o in objects if isinstance(o, str)}
     specs = [nominal_object(o) if isinstance(o, str) else o for o in objects]
     names = [s.name for s in specs]
     done = []
@@ -65,8 +67,12 @@ def fill_database(root: str | Path, objects: Sequence[str | ObjectSpec]) -> list
         if name not in LIBRARY or names.count(name) > 1:
             continue
         start = time.monotonic()
+        stored = stored_source(db, name)
+        if name in by_name and stored is not None and stored.startswith(f"sim:{name}:"):
+            done.append(Filled(name, False, time.monotonic() - start))
+            continue
         mesh, source = mesh_source(spec)
-        added = stored_source(db, name) != source
+        added = stored != source
         if added:
             model = model_from_mesh(mesh, label=source)
             db.add(name, model, grasps=axis_grasps(model), source=source, overwrite=True)

@@ -19,7 +19,7 @@ from services.vision.known import ObjectDatabase
 from tests.conftest import REPO, wait_for_token
 
 
-def test_a_fill_skips_what_is_there_with_the_same_mesh_and_rewrites_what_changed(tmp_path):
+def test_a_fill_skips_what_is_there_and_rewrites_what_a_scene_changed(tmp_path):
     first = fill_database(tmp_path, ["mug", "can"])
     assert [f.added for f in first] == [True, True]
     assert stored_source(ObjectDatabase(tmp_path), "mug") == mesh_source(nominal_object("mug"))[1]
@@ -27,6 +27,9 @@ def test_a_fill_skips_what_is_there_with_the_same_mesh_and_rewrites_what_changed
     mug_of_seed_4 = scene_specs(4, ["mug"])[0]
     again = fill_database(tmp_path, [mug_of_seed_4, "can"])
     assert [(f.name, f.added) for f in again] == [("mug", True), ("can", False)]
+    assert stored_source(ObjectDatabase(tmp_path), "mug") == mesh_source(mug_of_seed_4)[1]
+    # By name, a scene's own mug stays: the nominal one is only for names the database lacks.
+    assert not any(f.added for f in fill_database(tmp_path, ["mug", "can"]))
     assert stored_source(ObjectDatabase(tmp_path), "mug") == mesh_source(mug_of_seed_4)[1]
 
 
