@@ -156,7 +156,6 @@ def test_release_puts_the_held_object_back_where_it_was_and_the_next_snapshot_sh
 
 def test_a_stop_interrupts_a_release_and_a_second_release_finishes_it(motion, sim):
     before, _ = pick_held(sim, "box_small")
-    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)   # far from the grasp: a long way back
     arm = StateLog(sim)
     outcome: dict = {}
 
