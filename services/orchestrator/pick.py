@@ -168,8 +168,11 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
         if not request.auto_confirm:
             print("execute this grasp? [y/N] ", end="", flush=True, file=sys.stderr)
             answer = sys.stdin.readline().strip().lower()
-        call(session, keys.ORCHESTRATOR_CONFIRM.key(robot), ConfirmRequest(task_id=event.task_id, accept=answer == "y"),
-             ConfirmReply, 5.0)
+        try:
+            call(session, keys.ORCHESTRATOR_CONFIRM.key(robot), ConfirmRequest(task_id=event.task_id, accept=answer == "y"),
+                 ConfirmReply, 5.0)
+        except HitlError as exc:   # the task ended meanwhile (its end is reported by the main thread)
+            print(f"hitl pick: the answer was not taken: {exc}", file=sys.stderr, flush=True)
 
     subscriber = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key(robot), on_event)
     start = time.monotonic()
@@ -187,8 +190,12 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
     if as_json:
         print(json.dumps(result, indent=2))
     else:
-        say(f"{'success' if reply.success else 'failed'} on path {reply.path}: {reply.message}")
+        if reply.path == "b2":   # no grasp was executed: the message says why and what to do now
+            say(f"{reply.message} (path b2)")
+        else:
+            say(f"{'success' if reply.success else 'failed'} on path {reply.path}: {reply.message}")
         if "translation_m" in result:
             say(f"object moved {result['translation_m'] * 1000:.1f} mm, turned {result['rotation_deg']:.1f} deg, "
                 f"tilted {result['tilt_m'] * 1000:.1f} mm while the gripper closed")
-    return 0 if reply.success else 1
+    # Success is the gripper holding the object; only an explicit --assisted asked for path b2.
+    return 0 if reply.success or (request.assisted and reply.path == "b2") else 1
