@@ -1,6 +1,7 @@
 # One entry point for every job. Each target sets up what it needs on a fresh machine first.
 #   make test      set up, then run the whole test suite (what CI runs)
-#   make demo      set up, then the main job on one machine
+#   make demo      set up, then the main job on one machine; it keeps running and prints the console's address
+#   make screenshots  the operator console at each stage of a task, docs/console/*.jpg
 #   make schemas   export JSON Schema of every message to schemas/json/
 #   make bench     every benchmark, results in bench/results/; make bench-<area> for one
 #                  (make bench-load: 20 picks under two CPU burners)
@@ -22,7 +23,7 @@ PY         := $(VENV)/bin/python
 STAMP      := $(VENV)/.installed
 
 
-.PHONY: setup test demo schemas supervisord bench up down clean train eval certs test-twohost fuzz soak soak-quick
+.PHONY: setup test demo screenshots schemas supervisord bench up down clean train eval certs test-twohost fuzz soak soak-quick
 .DEFAULT_GOAL := test
 
 setup: $(STAMP)
@@ -39,7 +40,11 @@ test: setup
 	$(PY) -m pytest -q
 
 demo: setup
-	$(VENV)/bin/hitl demo
+	$(VENV)/bin/hitl demo --keep
+
+# The console at each stage, as the README's pictures (docs/console/).
+screenshots: setup
+	$(PY) -m services.orchestrator.console.screenshots
 
 schemas: setup
 	$(PY) -m schemas.export

@@ -6,7 +6,8 @@ a random scene, picks one object end to end through the workflow of Fig. 7.1 and
 result: the path taken, success, how much the object moved while the gripper closed, and the time
 of each stage. The user's click is simulated: the centre of the chosen object in view pose 0's
 image, taken from the simulator's ground truth (the only use of ground truth; no service sees it).
-``--keep`` leaves everything running afterwards, for ``hitl pick`` and ``hitl teleop``, until Ctrl-C.
+``--keep`` (``make demo``) then puts the object back, starts the operator console and prints its
+address, and leaves everything running for the page, ``hitl pick`` and ``hitl teleop`` until Ctrl-C.
 
 The processes are those of ``deploy/system.toml``, each with the settings file it reads there, all
 on this machine.
@@ -18,14 +19,18 @@ import subprocess
 import sys
 import threading
 import time
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Iterator
 
 import numpy as np
 import zenoh
 
 from schemas import keys
 from schemas.driver import ArmState
-from schemas.motion import ViewRequest
+from schemas.errors import HitlError
+from schemas.motion import ReleaseReply, ReleaseRequest, ViewRequest
 from schemas.orchestrator import TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
@@ -49,6 +54,10 @@ LOG_DIR = Path(__file__).resolve().parents[2] / "run" / "demo"
 #: (``python -m services.sim known-objects``, which skips objects already there with the same mesh)
 #: and rewritten by the simulated world with each scene's objects as it renders them.
 OBJECT_DB = LOG_DIR / "objects"
+#: Where the kept demo's console serves the page, when that port is free (else any free port).
+CONSOLE_PORT = 8080
+#: Longest putting the demo's object back may take (s).
+RELEASE_TIMEOUT_S = 90.0
 #: How long filling the database may take (s): about 5 s for DEMO_OBJECTS from empty, on 2 busy cores.
 FILL_TIMEOUT_S = 120.0
 
@@ -60,10 +69,10 @@ def demo_processes(system: System | None = None) -> dict[str, tuple[list[str], t
     return {name: (entry.module_args(), entry.holds) for name, entry in system.services.items()}
 
 
-def fill_object_db() -> subprocess.Popen:
-    """Start filling :data:`OBJECT_DB` with DEMO_OBJECTS (in the simulator's process: the demo
-    itself never imports the simulator)."""
-    return subprocess.Popen([sys.executable, "-m", "services.sim", "known-objects", "--db", str(OBJECT_DB),
+def fill_object_db(db: Path = OBJECT_DB) -> subprocess.Popen:
+    """Start filling ``db`` with DEMO_OBJECTS (in the simulator's process: the demo itself never
+    imports the simulator)."""
+    return subprocess.Popen([sys.executable, "-m", "services.sim", "known-objects", "--db", str(db),
                              "--objects", ",".join(DEMO_OBJECTS)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
 
@@ -110,25 +119,42 @@ def open_demo_router(keep: bool, preferred: str = DEFAULT_ROUTER_ENDPOINT) -> tu
     return router, f"router listening on {locators(router)[0]}"
 
 
-def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | None = None) -> int:
-    """0 when the pick held the object, 1 otherwise (a service that did not come up included)."""
+@dataclass
+class RunningSystem:
+    """The demo's router (a session of this process), its endpoint, the line that says how to
+    reach it, and every service process, all alive."""
+
+    session: zenoh.Session
+    endpoint: str
+    where: str
+    robot: str
+    procs: dict[str, subprocess.Popen]
+
+
+@contextmanager
+def running_system(log_dir: Path = LOG_DIR, robot: str = keys.DEFAULT_ROBOT, keep: bool = False,
+                   object_db: Path | None = None, say: Callable[[str], None] = lambda text: None) -> Iterator[RunningSystem]:
+    """A router and every process of deploy/system.toml on this machine, their logs in ``log_dir``,
+    the known-object database ``object_db`` (default ``log_dir/objects``) filled with DEMO_OBJECTS;
+    all are stopped when the block ends. RuntimeError when a service does not come up. Also used by
+    the console's screenshots and browser tests, so they run the system exactly as the demo does."""
     processes = demo_processes()
-    LOG_DIR.mkdir(parents=True, exist_ok=True)
-    seed = int(np.random.default_rng().integers(0, 10_000)) if seed is None else seed
+    log_dir.mkdir(parents=True, exist_ok=True)
+    object_db = object_db or log_dir / "objects"
     router, where = open_demo_router(keep)
     with router:
         endpoint = locators(router)[0]
-        print(f"{where}; logs in {LOG_DIR}", flush=True)
-        print("PLAIN MODE (development only): plain TCP on loopback, no certificates, no access control; "
-              "the deployed system uses mTLS and ACLs (deploy/README.md)", flush=True)
+        say(f"{where}; logs in {log_dir}")
+        say("PLAIN MODE (development only): plain TCP on loopback, no certificates, no access control; "
+            "the deployed system uses mTLS and ACLs (deploy/README.md)")
         # Every process is started before any is waited for, so their start-ups overlap.
         procs: dict[str, subprocess.Popen] = {}
-        filling = fill_object_db()
+        filling = fill_object_db(object_db)
         try:
             for name, (module, holds) in processes.items():
-                log = open(LOG_DIR / f"{name}.log", "w")
-                db = (["--set", f"object_db={OBJECT_DB}"] if "vision" in holds else []) + \
-                     (["--set", f"known_objects_db={OBJECT_DB}"] if "sim" in holds else [])
+                log = open(log_dir / f"{name}.log", "w")
+                db = (["--set", f"object_db={object_db}"] if "vision" in holds else []) + \
+                     (["--set", f"known_objects_db={object_db}"] if "sim" in holds else [])
                 procs[name] = subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, "--set", f"robot={robot}",
                                                 *db], stdout=log, stderr=subprocess.STDOUT)
             expected = {service for _, services in processes.values() for service in services}
@@ -136,28 +162,72 @@ def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | No
             missing = watch.wait_for(expected, STARTUP_TIMEOUT_S)
             watch.close()
             for row in live_services(router, robot):
-                print(f"  {row['service']:<13} alive on {row.get('machine', '?')}, version {row.get('version', '?')}, "
-                      f"pid {row.get('pid', '?')}, up {row.get('uptime_s', 0):.1f} s, {row['status']}")
+                say(f"  {row['service']:<13} alive on {row.get('machine', '?')}, version {row.get('version', '?')}, "
+                    f"pid {row.get('pid', '?')}, up {row.get('uptime_s', 0):.1f} s, {row['status']}")
             if missing:
-                print(f"not alive after {STARTUP_TIMEOUT_S:g} s: {', '.join(sorted(missing))} (see their logs)")
-                return 1
-            print(f"all {len(expected)} services alive in {len(procs)} processes")
+                raise RuntimeError(f"not alive after {STARTUP_TIMEOUT_S:g} s: {', '.join(sorted(missing))} "
+                                   f"(see their logs in {log_dir})")
+            say(f"all {len(expected)} services alive in {len(procs)} processes")
             try:
                 out, _ = filling.communicate(timeout=FILL_TIMEOUT_S)
-                print(out.strip() if filling.returncode == 0 else f"filling the object database failed: {out.strip()}")
+                say(out.strip() if filling.returncode == 0 else f"filling the object database failed: {out.strip()}")
             except subprocess.TimeoutExpired:
-                print(f"the object database was not filled within {FILL_TIMEOUT_S:g} s: `hitl pick --object` may "
-                      f"answer not_found")
-            ok = pick_in_random_scene(router, robot, seed)
-            if keep:
-                stop = threading.Event()
-                for sig in (signal.SIGTERM, signal.SIGINT):
-                    signal.signal(sig, lambda *_: stop.set())
-                print(f"running; Ctrl-C stops. {where}", flush=True)
-                stop.wait()
-            return 0 if ok else 1
+                say(f"the object database was not filled within {FILL_TIMEOUT_S:g} s: `hitl pick --object` may "
+                    f"answer not_found")
+            yield RunningSystem(router, endpoint, where, robot, procs)
         finally:
             stop_processes([*procs.values(), filling])
+
+
+def run_demo(keep: bool = False, robot: str = keys.DEFAULT_ROBOT, seed: int | None = None) -> int:
+    """0 when the pick held the object, 1 otherwise (a service that did not come up included).
+    Kept running, the object is put back down and the operator console serves the page."""
+    seed = int(np.random.default_rng().integers(0, 10_000)) if seed is None else seed
+    say = lambda text: print(text, flush=True)   # noqa: E731
+    try:
+        with running_system(LOG_DIR, robot, keep, OBJECT_DB, say) as system:
+            ok = pick_in_random_scene(system.session, robot, seed)
+            if not keep:
+                return 0 if ok else 1
+            if ok:
+                put_back(system.session, robot)
+            stop = threading.Event()
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: stop.set())
+            with demo_console(system) as url:
+                say(f"console: open {url}")
+                say(f"running; Ctrl-C stops. {system.where}")
+                stop.wait()
+            return 0 if ok else 1
+    except RuntimeError as exc:
+        say(str(exc))
+        return 1
+
+
+def put_back(session: zenoh.Session, robot: str) -> None:
+    """After the demo's pick: the object back where it was (``motion/release``), the camera at view
+    pose 0, so that the page's first view shows the scene whole."""
+    try:
+        call(session, keys.MOTION_RELEASE.key(robot), ReleaseRequest(), ReleaseReply, RELEASE_TIMEOUT_S)
+        call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
+    except HitlError as exc:
+        print(f"the object could not be put back ({exc}); `hitl release` tries again", flush=True)
+
+
+@contextmanager
+def demo_console(system: RunningSystem) -> Iterator[str]:
+    """``hitl console`` for the kept demo: on port CONSOLE_PORT when it is free, else on any."""
+    from services.orchestrator.console.browser import console_process   # the web stack: only when kept
+
+    log = LOG_DIR / "console.log"
+    try:
+        with console_process(system.endpoint, log, system.robot, port=CONSOLE_PORT) as url:
+            yield url
+            return
+    except RuntimeError:   # the port is taken
+        pass
+    with console_process(system.endpoint, log, system.robot, port=0) as url:
+        yield url
 
 
 def stop_processes(procs, timeout_s: float = 5.0) -> None:

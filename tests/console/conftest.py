@@ -4,63 +4,28 @@ Playwright (launched by its path: no browser is ever downloaded)."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
-from pathlib import Path
 from typing import Iterator
 
 import pytest
 import zenoh
 
 from services.common.config import client_of
-from services.common.router import locators, open_router
-from services.common.watch import ServiceWatch
 from services.orchestrator.console.browser import chromium, console_process
-from services.orchestrator.demo import demo_processes
-from services.sim.meshes import mesh_of_spec
-from services.sim.world import scene_specs
-from services.vision.known import ObjectDatabase, model_from_mesh
-from services.vision.known.grasps import axis_grasps
-from tests.conftest import REPO
+from services.orchestrator.demo import running_system
 
 ROBOT = "demo"
-#: The known-object database of the test system holds this object (the known-objects list).
+#: One of the demo's known objects (the known-objects list).
 KNOWN_OBJECT = "mug"
 
 
 @pytest.fixture(scope="module")
 def system(tmp_path_factory) -> Iterator[dict]:
-    """Router + every service process; yields {'endpoint', 'session', 'procs', 'logs'}."""
+    """Router + every service process, as the demo starts them (its known objects included);
+    yields {'endpoint', 'session', 'procs', 'logs'}."""
     logs = tmp_path_factory.mktemp("system")
-    db = ObjectDatabase(logs / "objects")
-    spec = next(s for s in scene_specs(0, [KNOWN_OBJECT]))
-    model = model_from_mesh(mesh_of_spec(spec))
-    db.add(KNOWN_OBJECT, model, grasps=axis_grasps(model))
-    env = os.environ | {"MUJOCO_GL": "egl", "PYTHONPATH": str(REPO)}
-    procs: dict[str, subprocess.Popen] = {}
-    with open_router(listen=["tcp/127.0.0.1:0"]) as router:
-        endpoint = locators(router)[0]
-        try:
-            for name, (module, _) in demo_processes().items():
-                extra = ["--set", f"object_db={logs / 'objects'}"] if name == "vision" else []
-                procs[name] = subprocess.Popen([sys.executable, "-m", *module, "-e", endpoint, *extra], cwd=REPO, env=env,
-                                               stdout=open(logs / f"{name}.log", "w"), stderr=subprocess.STDOUT)
-            expected = {s for _, held in demo_processes().values() for s in held}
-            watch = ServiceWatch(router, ROBOT)
-            missing = watch.wait_for(expected, 120)
-            watch.close()
-            assert not missing, f"not alive: {missing}; logs in {logs}"
-            with zenoh.open(client_of(endpoint)) as session:
-                yield {"endpoint": endpoint, "session": session, "procs": procs, "logs": logs}
-        finally:
-            for proc in procs.values():
-                if proc.poll() is None:
-                    proc.terminate()
-            for proc in procs.values():
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    with running_system(logs, ROBOT) as running, zenoh.open(client_of(running.endpoint)) as session:
+        yield {"endpoint": running.endpoint, "session": session, "procs": running.procs, "logs": logs}
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +56,3 @@ def page(browser, console):
     yield page
     page.close()
     assert not errors, f"JavaScript errors on the page: {errors}"
-
-
-def shots_dir() -> Path | None:
-    """Where the tests leave their screenshots, when asked (HITL_CONSOLE_SHOTS=folder)."""
-    folder = os.environ.get("HITL_CONSOLE_SHOTS")
-    return Path(folder) if folder else None

@@ -22,7 +22,7 @@ from schemas.orchestrator import WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call
 from services.core.gripper import BOX_EDGES
-from tests.console.conftest import KNOWN_OBJECT, ROBOT, shots_dir
+from tests.console.conftest import KNOWN_OBJECT, ROBOT
 
 pytestmark = pytest.mark.timeout(600)
 
@@ -77,20 +77,6 @@ def arm(system):
     recorder = Recorder(system["session"], keys.ARM_STATE)
     yield recorder
     recorder.close()
-
-
-def shot(page, name: str) -> None:
-    folder = shots_dir()
-    if folder is not None:
-        folder.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(folder / f"{name}.png"), full_page=True)
-
-
-def look(page) -> None:
-    """Press 'Look at the table' and wait until the live view shows view pose 0."""
-    page.click("#look")
-    page.wait_for_function("window.consoleState.liveFrame && window.consoleState.liveFrame.at_view0",
-                           timeout=PICK_TIMEOUT_MS)
 
 
 def click_largest_object(page, session) -> tuple[str, int]:
@@ -151,7 +137,6 @@ def test_every_control_is_reachable_from_the_keyboard(page):
 def test_pick_from_the_page_draws_what_the_workflow_used_and_holds(page, system, events, arm):
     session = system["session"]
     new_scene(page, seed=11)
-    shot(page, "1-live-view")
     name, instance = click_largest_object(page, session)
     before = len(events.items)
     page.click("#pick")
@@ -163,7 +148,6 @@ def test_pick_from_the_page_draws_what_the_workflow_used_and_holds(page, system,
     assert page.evaluate("!!(window.consoleState.task.mask || window.consoleState.task.points)"), "no object drawn"
     expect(page.locator("#grasps g[data-which='refined']")).to_have_count(1)
     expect(page.locator("#grasps g[data-which='initial']")).to_have_count(1)
-    shot(page, "2-confirm")
 
     # Every drawn box edge is the projection of the refined grasp's collision box the workflow sent.
     drawn = page.eval_on_selector_all("#grasps g[data-which='refined'] g[data-box]", """boxes => boxes.map(b =>
@@ -198,7 +182,14 @@ def test_pick_from_the_page_draws_what_the_workflow_used_and_holds(page, system,
     assert held.bounds_base[0, 2] > 0.03, f"the {name} is not lifted: its bottom is at {held.bounds_base[0, 2]:.3f} m"
     executed = page.evaluate("window.consoleState.task.done.refined_position_m")
     np.testing.assert_allclose(executed, asked.refined.pose.position_m, atol=1e-4)
-    shot(page, "3-done")
+
+    # "Release the object" puts it back down where it was picked and opens the gripper.
+    page.click("#release")
+    expect(page.locator("#log")).to_contain_text("release:", timeout=PICK_TIMEOUT_MS)
+    expect(page.locator("#arm")).not_to_contain_text("holding something", timeout=10_000)
+    truth = call(session, keys.SIM_GROUND_TRUTH.key(ROBOT), GroundTruthRequest(), GroundTruth, 30)
+    placed = next(o for o in truth.objects if o.instance_id == instance)
+    assert placed.bounds_base[0, 2] < 0.02, f"the {name} is not back on the table: {placed.bounds_base[0, 2]:.3f} m"
 
 
 def test_a_veto_switches_to_assisted_control_and_stop_stops_the_arm(page, system, events, arm):
@@ -210,7 +201,6 @@ def test_a_veto_switches_to_assisted_control_and_stop_stops_the_arm(page, system
     page.click("#veto")
     expect(page.locator("#assist-mode")).to_have_text("pregrasp", timeout=60_000)
     expect(page.locator(".channel button[data-channel='2'][data-value='1']")).to_contain_text("pre-grasp")
-    shot(page, "4-assisted")
 
     # Holding c3 + (the key E) moves the arm towards the pre-grasp; STOP brakes it at once.
     teleop = Recorder(session, keys.MOTION_TELEOP)
@@ -276,4 +266,3 @@ def test_a_dead_service_shows_within_a_second(page, system):
     os.kill(system["procs"]["detect"].pid, signal.SIGKILL)
     expect(row).to_contain_text("DEAD", timeout=1000)
     expect(page.locator("#alarm")).to_contain_text("detect")
-    shot(page, "5-service-dead")

@@ -28,7 +28,8 @@ import zenoh
 from schemas import codec, keys
 from schemas.driver import ArmState, CaptureRequest, FramesRequest, RGBDBurst
 from schemas.errors import BadRequest, HitlError
-from schemas.motion import AssistState, MotionStopReply, MotionStopRequest, TeleopInput, ViewRequest
+from schemas.motion import (AssistState, MotionStopReply, MotionStopRequest, ReleaseReply, ReleaseRequest, TeleopInput,
+                            ViewRequest)
 from schemas.orchestrator import (CancelReply, CancelRequest, ConfirmReply, ConfirmRequest, TaskReply, TaskRequest,
                                   TaskView, WorkflowEvent)
 from schemas.sensing import RGBDFrame
@@ -62,6 +63,8 @@ VIEW0_ANGLE_TOLERANCE_RAD = float(np.radians(0.5))
 REMEMBERED_FRAMES = 16
 #: How long a query the person starts may take (s): a move to a view pose, a stop, a reset.
 VIEW_TIMEOUT_S, STOP_TIMEOUT_S, QUERY_TIMEOUT_S = 60.0, 5.0, 30.0
+#: Longest a release may take (s): a transit, the way down, opening and the retreat.
+RELEASE_TIMEOUT_S = 90.0
 #: Seconds a task waits for the person's approve or veto before it stops by itself.
 CONFIRM_TIMEOUT_S = 600.0
 
@@ -282,16 +285,17 @@ class ConsoleBridge:
         self.broadcast({"type": "objects", "names": names})
 
     def _reset(self, action: dict) -> None:
-        from services.orchestrator.demo import DEMO_OBJECTS   # the simulated world only
+        from services.orchestrator.demo import scene_objects   # the simulated world only
         seed = int(action.get("seed") if action.get("seed") is not None else np.random.default_rng().integers(0, 10_000))
-        objects = action.get("objects") or [str(o) for o in np.random.default_rng(seed).choice(DEMO_OBJECTS, 3, replace=False)]
+        objects = action.get("objects") or scene_objects(seed)
         scene = call(self.session, keys.SIM_RESET.key(self.robot), SimReset(seed=seed, objects=objects), SimScene,
                      QUERY_TIMEOUT_S)
         self.note(f"new scene (seed {seed}): {', '.join(o.name for o in scene.objects)}")
         self._look()
 
     def _release(self, _: dict) -> None:
-        raise BadRequest("release: not built yet")
+        reply = call(self.session, keys.MOTION_RELEASE.key(self.robot), ReleaseRequest(), ReleaseReply, RELEASE_TIMEOUT_S)
+        self.note(f"release: {reply.message}")
 
     # -- the three inputs ---------------------------------------------------------------------
     def set_inputs(self, channels: list[int]) -> None:

@@ -29,11 +29,12 @@ def chromium_path() -> str:
 
 
 @contextmanager
-def console_process(endpoint: str, log_path: Path, robot: str = "demo") -> Iterator[str]:
-    """``hitl console`` connected to ``endpoint`` on a free port; yields the address it printed
-    (token included). Its later output goes to ``log_path``."""
+def console_process(endpoint: str, log_path: Path, robot: str = "demo", port: int = 0) -> Iterator[str]:
+    """``hitl console`` connected to ``endpoint`` on ``port`` (0: a free one); yields the address it
+    printed (token included); RuntimeError when it did not start (the port taken). Its later output
+    goes to ``log_path``."""
     proc = subprocess.Popen([sys.executable, "-m", "services.orchestrator.cli", "console", "-e", endpoint,
-                             "--port", "0", "--robot", robot], cwd=REPO, stdout=subprocess.PIPE,
+                             "--port", str(port), "--robot", robot], cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=os.environ | {"PYTHONPATH": str(REPO)})
     try:
         line = proc.stdout.readline()
