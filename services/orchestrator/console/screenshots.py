@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
 
         def shot(name: str) -> None:
             path = args.out / f"{name}.jpg"
+            page.evaluate("window.scrollTo(0, 0)")   # the sticky header at the top of the picture
             page.screenshot(path=str(path), type="jpeg", quality=80, full_page=True)
             print(f"-> {path}", flush=True)
 

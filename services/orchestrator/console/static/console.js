@@ -200,9 +200,9 @@ function onAssist(m) {
   $("assist-note").textContent = m.active ? m.note : "Not active.";
   $("assist-switch").textContent = m.last_switch ? `last switch: ${m.last_switch}` : "";
   document.querySelectorAll(".channel button").forEach((b) => {
-    const c = m.channels[b.dataset.channel];
+    const c = m.channels[b.dataset.channel], sign = b.dataset.value === "1" ? "+" : "−";
     const text = b.dataset.value === "1" ? c.plus : c.minus;
-    b.textContent = `c${+b.dataset.channel + 1} ${b.dataset.value === "1" ? "+" : "−"}: ${text}`;
+    b.textContent = m.active ? `c${+b.dataset.channel + 1} ${sign}: ${text}` : `c${+b.dataset.channel + 1} ${sign}`;
   });
 }
 
@@ -237,6 +237,7 @@ function addLog(e) {
 function drawOverlays() {
   const t = state.task, on = !state.showLive && t;
   $("mask").setAttribute("d", on && t.mask ? t.mask : "");
+  $("mask").classList.toggle("outline", !!(on && t.points));   // the model's dots show through
   const canvas = $("points"), ctx = canvas.getContext("2d");
   if (canvas.width !== state.image.w || canvas.height !== state.image.h) { canvas.width = state.image.w; canvas.height = state.image.h; }
   ctx.clearRect(0, 0, canvas.width, canvas.height);
