@@ -159,7 +159,8 @@ def run_pick(session: zenoh.Session, robot: str, request: TaskRequest, as_json: 
         if event.status == "started":
             return
         detail = f" ({event.message})" if event.message else ""
-        say(f"  {event.stage:<8} {event.status:<8} {event.seconds:6.2f} s{detail}")
+        took = "        " if event.status == "progress" else f"{event.seconds:6.2f} s"   # progress: not over yet
+        say(f"  {event.stage:<8} {event.status:<8} {took}{detail}")
 
     def ask(event: WorkflowEvent) -> None:
         p = event.refined.pose.position_m if event.refined else None
