@@ -16,7 +16,7 @@ import threading
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Iterator, Literal, Protocol
+from typing import Callable, ContextManager, Iterator, Literal, Protocol
 
 import numpy as np
 
@@ -104,6 +104,21 @@ def plan(T_base_start: np.ndarray, T_base_grasp: np.ndarray, arm: ArmDescription
                 np.array(T_base_grasp, dtype=float), T_lift)
 
 
+def stage_timer(result: Execution, after: Callable[[str], None] = lambda name: None) -> Callable[[str], ContextManager[None]]:
+    """``with stage(name):`` appends the block's StageTime to ``result.stages`` (its start counted
+    from this call), then calls ``after(name)``."""
+    begin = time.monotonic()
+
+    @contextmanager
+    def stage(name: str) -> Iterator[None]:
+        t0 = time.monotonic()
+        yield
+        result.stages.append(StageTime(stage=name, seconds=time.monotonic() - t0, start_s=t0 - begin))
+        after(name)
+
+    return stage
+
+
 def execute_grasp(driver: ArmDriver, T_base_grasp: np.ndarray, arm: ArmDescription, stop: threading.Event, *,
                   lift_m: float | None = None, hold_s: float = 0.0, opening_m: float | None = None,
                   on_stage: Callable[[str, ArmState], None] | None = None) -> Execution:
@@ -119,16 +134,7 @@ def execute_grasp(driver: ArmDriver, T_base_grasp: np.ndarray, arm: ArmDescripti
     for T in path.poses():
         driver.check_pose(T)
     result = Execution()
-    begin = time.monotonic()
-
-    @contextmanager
-    def stage(name: str) -> Iterator[None]:
-        t0 = time.monotonic()
-        yield
-        result.stages.append(StageTime(stage=name, seconds=time.monotonic() - t0, start_s=t0 - begin))
-        if on_stage is not None:
-            on_stage(name, driver.state())
-
+    stage = stage_timer(result, lambda name: on_stage(name, driver.state()) if on_stage is not None else None)
     with stage("open"):
         if opening_m is None:
             driver.gripper("open", arm.gripper_timeout_s, stop)
@@ -190,14 +196,7 @@ def release_grasp(driver: ArmDriver, T_base_grasp: np.ndarray, arm: ArmDescripti
     for T in path.poses():
         driver.check_pose(T)
     result = Execution()
-    begin = time.monotonic()
-
-    @contextmanager
-    def stage(name: str) -> Iterator[None]:
-        t0 = time.monotonic()
-        yield
-        result.stages.append(StageTime(stage=name, seconds=time.monotonic() - t0, start_s=t0 - begin))
-
+    stage = stage_timer(result)
     with stage("transit"):
         for T in (path.T_up, path.T_over, path.T_lift):
             driver.move_to(T, arm.transit_speed_mps, arm.move_timeout_s, stop)
