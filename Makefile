@@ -37,7 +37,7 @@ $(STAMP): pyproject.toml deploy/install-system-deps.sh
 	touch $@
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25
 
 demo: setup
 	$(VENV)/bin/hitl demo --keep

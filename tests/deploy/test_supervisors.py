@@ -1,4 +1,5 @@
-"""`make up` / `make down`: both machines' supervisors on this one, restart on failure, no leftovers."""
+"""`make up` / `make down`: both machines' supervisors on this one, restart on failure, a whole
+pick under mutual TLS and the access control, no leftovers."""
 from __future__ import annotations
 
 import os
@@ -7,10 +8,16 @@ import signal
 import subprocess
 import time
 
+import numpy as np
 import pytest
 import zenoh
 
 from schemas import keys
+from schemas.driver import ArmState, CaptureRequest, FramesRequest, RGBDBurst
+from schemas.motion import ReleaseReply, ReleaseRequest, ViewRequest
+from schemas.orchestrator import TaskReply, TaskRequest
+from schemas.sim import GroundTruth, GroundTruthRequest
+from schemas.vision import ObjectsReply, ObjectsRequest
 from schemas.errors import CallTimeout, Unavailable
 from schemas.service import Health, HealthRequest
 from services.common.client import call
@@ -52,6 +59,26 @@ def health_soon(session, name: str, timeout_s: float = 10.0) -> Health:
             time.sleep(0.1)
 
 
+def pick_under_access_control(session) -> None:
+    """A whole pick through both routers with mutual TLS and the ACL on: every query each process
+    sends on the way (the orchestrator's, detect's, vision's, motion's) must be among its ``calls``
+    in system.toml, or the router drops it and the task fails. Then what the operator's command
+    line and console ask besides (frames by id, the object list, a release)."""
+    robot = "demo"
+    call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
+    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
+    _, target = max((int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects)
+    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
+    reply = call(session, keys.ORCHESTRATOR_TASK.key(robot),
+                 TaskRequest(pixel_uv=(float(np.median(cols)), float(np.median(rows))), auto_confirm=True), TaskReply, 240)
+    assert reply.path in ("a", "b1") and [s.stage for s in reply.stages][-1] == "execute", reply
+    call(session, keys.MOTION_RELEASE.key(robot), ReleaseRequest(), ReleaseReply, 90)
+    frame = call(session, keys.camera_capture().key(robot), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
+    again = call(session, keys.camera_frames_by_id().key(robot), FramesRequest(frame_ids=[frame.frame_id]), RGBDBurst, 30)
+    assert again.frames[0].frame_id == frame.frame_id
+    call(session, keys.VISION_OBJECTS.key(robot), ObjectsRequest(), ObjectsReply, 10)
+
+
 @pytest.fixture
 def env(tmp_path):
     gpu, wheelchair = free_port(), free_port()
@@ -83,6 +110,7 @@ def test_up_restart_down(env, tmp_path):
             wait_for_token(session, keys.alive_key("demo", "refine"), present=True, timeout_s=30)
             health = health_soon(session, "refine")
             assert health.pid != victim and alive(health.pid)
+            pick_under_access_control(session)
         every_pid = [*supervisors, health.pid] + [p for m in pids.values() for p in m.values() if p != victim]
     finally:
         down = make("down")

@@ -269,21 +269,17 @@ def test_hitl_pick_on_the_bare_table_executes_no_grasp_and_says_so(sim, sim_endp
     assert "hitl teleop" in last and "path b2" in last and "success" not in result.stdout
 
 
-def test_hitl_sim_reset_pick_then_release_puts_the_object_back(sim, sim_endpoint, detect):
+def test_hitl_sim_reset_lays_out_the_scene_and_hitl_release_with_nothing_held_opens_where_it_is(sim, sim_endpoint,
+                                                                                                   services):
+    """The two commands as the command line runs them. Putting a held object back is tested where
+    it is built (tests/motion/test_motion_service.py) and from the page (tests/console/)."""
     reset = hitl(sim_endpoint, "sim", "reset", "--seed", "8", "--objects", "box_cube,can")
     assert reset.returncode == 0 and "1 = box_cube, 2 = can" in reset.stdout, reset.stdout + reset.stderr
-    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
-    truth = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    rows, cols = np.nonzero(truth.instance_ids == 1)
-    z0 = truth.objects[0].T_base_obj.position_m[2]
-    picked = hitl(sim_endpoint, "pick", "--at", f"{np.median(cols):.0f},{np.median(rows):.0f}", "--yes")
-    assert picked.returncode == 0 and "success on path a" in picked.stdout, picked.stdout + picked.stderr
-    assert object_z(sim) - z0 > 0.05
+    truth = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth, 30)
+    assert [o.name for o in truth.objects] == ["box_cube", "can"]
     released = hitl(sim_endpoint, "release")
-    assert released.returncode == 0 and "put the object back down" in released.stdout, released.stdout + released.stderr
-    assert abs(object_z(sim) - z0) < 0.005                          # on the table again
-    status = hitl(sim_endpoint, "status")
-    assert "holding something" not in status.stdout and "arm:" in status.stdout
+    assert released.returncode == 0, released.stdout + released.stderr
+    assert "put the object back down" not in released.stdout and "open" in released.stdout, released.stdout
 
 
 def test_hitl_pick_by_name_runs_the_known_path_on_the_demos_database(sim, sim_endpoint, detect, object_db):
