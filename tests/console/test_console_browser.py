@@ -17,7 +17,6 @@ from playwright.sync_api import expect
 
 from schemas import codec, keys
 from schemas.driver import ArmState
-from schemas.motion import TeleopInput
 from schemas.orchestrator import WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call

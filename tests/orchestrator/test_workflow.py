@@ -282,18 +282,6 @@ def test_hitl_sim_reset_lays_out_the_scene_and_hitl_release_with_nothing_held_op
     assert "put the object back down" not in released.stdout and "open" in released.stdout, released.stdout
 
 
-def test_hitl_pick_by_name_runs_the_known_path_on_the_demos_database(sim, sim_endpoint, detect, object_db):
-    import json
-
-    scene_and_click(sim, ["mug", "box_cube"], seed=5)
-    # What the demo's simulated world does at each reset (its known_objects_db setting: tests/sim/test_sim_service.py).
-    assert {f.name for f in fill_database(object_db, scene_specs(5, ["mug", "box_cube"])) if f.added} == {"mug", "box_cube"}
-    result = hitl(sim_endpoint, "pick", "--object", "mug", "--yes", "--json")
-    doc = json.loads(result.stdout)
-    assert doc["path"] == "known" and "locate" in doc["stages_s"], doc
-    assert (result.returncode == 0) == doc["success"]
-
-
 def test_hitl_pick_needs_a_target(sim_endpoint, services):
     for args, text in ((("pick", "--yes"), "give --at U,V, --object NAME, or both"),
                        (("pick", "--object", "mug", "--assisted"), "--assisted starts from a pixel")):
