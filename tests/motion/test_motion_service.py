@@ -125,37 +125,9 @@ def pick_held(sim, name: str) -> tuple[np.ndarray, np.ndarray]:
     return before, T
 
 
-def test_release_puts_the_held_object_back_where_it_was_and_the_next_snapshot_shows_it(motion, sim):
+def test_a_stop_interrupts_a_release_and_a_second_release_puts_the_object_back_where_it_was(motion, sim):
     before, T = pick_held(sim, "box_small")
     assert object_height(sim) - before[2] > 0.06        # up in the hand
-    arm = StateLog(sim)
-    try:
-        reply = call(sim, keys.MOTION_RELEASE.key("demo"), ReleaseRequest(), ReleaseReply, 90)
-        assert reply.placed, reply.message
-        assert [s.stage for s in reply.stages] == ["transit", "lower", "open", "retreat"]
-        state = arm.wait_until(lambda s: not s.moving and not s.gripper_moving, 5)
-    finally:
-        arm.close()
-    assert not state.object_detected and state.gripper_width_m > 0.08          # open, holding nothing
-    # Retreated along the approach (top-down: straight up) to the pre-grasp pose.
-    pre = T[:3, 3] - MotionConfig().arm.pregrasp_distance_m * T[:3, 2]
-    assert np.allclose(state.T_base_gripper.position_m, pre, atol=0.005)
-    after = np.array(call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth,
-                          10).objects[0].T_base_obj.position_m)
-    assert abs(after[2] - before[2]) < 0.003 and np.linalg.norm(after[:2] - before[:2]) < 0.01   # on the table, where it was
-    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)    # what `hitl snapshot` does
-    shot = call(sim, keys.camera_capture().key("demo"), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
-    seen = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30).instance_ids == 1
-    assert seen.sum() > 300                                                      # in view again, not in the hand
-    depth = shot.depth_m[seen]
-    assert 0.25 < np.median(depth[depth > 0]) < 0.6                              # on the table, not in the hand
-    # Nothing is remembered now: a second release opens where the arm is and says why.
-    again = call(sim, keys.MOTION_RELEASE.key("demo"), ReleaseRequest(), ReleaseReply, 30)
-    assert not again.placed and "no executed grasp" in again.message and [s.stage for s in again.stages] == ["open"]
-
-
-def test_a_stop_interrupts_a_release_and_a_second_release_finishes_it(motion, sim):
-    before, _ = pick_held(sim, "box_small")
     arm = StateLog(sim)
     outcome: dict = {}
 
@@ -174,10 +146,27 @@ def test_a_stop_interrupts_a_release_and_a_second_release_finishes_it(motion, si
         assert stopped.interrupted == ["release"]
         assert outcome["error"].code == ErrorCode.STOPPED
         assert arm.wait_until(lambda s: not s.moving, 3).object_detected     # stopped, still holding it
+        # The grasp is still remembered: a second release finishes the job.
+        reply = call(sim, keys.MOTION_RELEASE.key("demo"), ReleaseRequest(), ReleaseReply, 90)
+        assert reply.placed, reply.message
+        assert [s.stage for s in reply.stages] == ["transit", "lower", "open", "retreat"]
+        state = arm.wait_until(lambda s: not s.moving and not s.gripper_moving, 5)
     finally:
         worker.join(30)
         arm.close()
-    reply = call(sim, keys.MOTION_RELEASE.key("demo"), ReleaseRequest(), ReleaseReply, 90)
-    assert reply.placed, reply.message
-    after = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth, 10).objects[0].T_base_obj.position_m
-    assert abs(after[2] - before[2]) < 0.003
+    assert not state.object_detected and state.gripper_width_m > 0.08          # open, holding nothing
+    # Retreated along the approach (top-down: straight up) to the pre-grasp pose.
+    pre = T[:3, 3] - MotionConfig().arm.pregrasp_distance_m * T[:3, 2]
+    assert np.allclose(state.T_base_gripper.position_m, pre, atol=0.005)
+    after = np.array(call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth,
+                          10).objects[0].T_base_obj.position_m)
+    assert abs(after[2] - before[2]) < 0.003 and np.linalg.norm(after[:2] - before[:2]) < 0.01   # on the table, where it was
+    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)    # what `hitl snapshot` does
+    shot = call(sim, keys.camera_capture().key("demo"), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
+    seen = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30).instance_ids == 1
+    assert seen.sum() > 300                                                      # in view again, not in the hand
+    depth = shot.depth_m[seen]
+    assert 0.25 < np.median(depth[depth > 0]) < 0.6                              # on the table, not in the hand
+    # Nothing is remembered now: a third release opens where the arm is and says why.
+    again = call(sim, keys.MOTION_RELEASE.key("demo"), ReleaseRequest(), ReleaseReply, 30)
+    assert not again.placed and "no executed grasp" in again.message and [s.stage for s in again.stages] == ["open"]
