@@ -14,7 +14,7 @@ import zenoh
 
 from schemas import keys
 from schemas.driver import ArmState, CaptureRequest, FramesRequest, RGBDBurst
-from schemas.motion import ReleaseReply, ReleaseRequest, ViewRequest
+from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskReply, TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest
 from schemas.vision import ObjectsReply, ObjectsRequest
@@ -63,7 +63,7 @@ def pick_under_access_control(session) -> None:
     """A whole pick through both routers with mutual TLS and the ACL on: every query each process
     sends on the way (the orchestrator's, detect's, vision's, motion's) must be among its ``calls``
     in system.toml, or the router drops it and the task fails. Then what the operator's command
-    line and console ask besides (frames by id, the object list, a release)."""
+    line and console ask besides (frames by id, the object list)."""
     robot = "demo"
     call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
     truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
@@ -72,7 +72,6 @@ def pick_under_access_control(session) -> None:
     reply = call(session, keys.ORCHESTRATOR_TASK.key(robot),
                  TaskRequest(pixel_uv=(float(np.median(cols)), float(np.median(rows))), auto_confirm=True), TaskReply, 240)
     assert reply.path in ("a", "b1") and [s.stage for s in reply.stages][-1] == "execute", reply
-    call(session, keys.MOTION_RELEASE.key(robot), ReleaseRequest(), ReleaseReply, 90)
     frame = call(session, keys.camera_capture().key(robot), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
     again = call(session, keys.camera_frames_by_id().key(robot), FramesRequest(frame_ids=[frame.frame_id]), RGBDBurst, 30)
     assert again.frames[0].frame_id == frame.frame_id

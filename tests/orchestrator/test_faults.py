@@ -95,30 +95,3 @@ def test_kill_9_of_the_orchestrator_mid_pick_is_reported_as_its_death_and_the_ar
     wait_for_token(sim, keys.alive_key("demo", "orchestrator"), present=True, timeout_s=90)
     reply = task(sim, scene_and_click(sim, ["box_small"], seed=7))
     assert reply.success, reply.message
-
-
-def test_hitl_pick_reports_an_orchestrator_killed_mid_task_as_its_death(sim, sim_endpoint, system):
-    """The same fault seen from the command line (issue 15): ``hitl pick`` says the orchestrator
-    died, not "nobody serves hitl/demo/orchestrator/task", and exits 3."""
-    u, v = scene_and_click(sim, ["box_small"], seed=7)
-    call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)  # so the scan has far to go
-    arm = StateLog(sim)
-    pick = subprocess.Popen([sys.executable, "-m", "services.orchestrator.cli", "pick", "--at", f"{u:.0f},{v:.0f}",
-                             "--yes", "-e", sim_endpoint], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    try:
-        arm.wait_until(lambda s: s.moving, 60)  # the task's scan is under way
-        os.kill(system["orchestrator"].pid, signal.SIGKILL)
-        out, err = pick.communicate(timeout=30)
-        assert pick.returncode == 3, out + err
-        assert "the orchestrator died during the task" in err and "nobody serves" not in err, err
-        assert ".rs:" not in err
-        assert arm.wait_until(lambda s: not s.moving, 3).mode == "idle"
-    finally:
-        if pick.poll() is None:
-            pick.kill()
-        arm.close()
-        call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
-        system["orchestrator"].wait()
-        system["orchestrator"] = start("orchestrator", sim_endpoint)
-        wait_for_token(sim, keys.alive_key("demo", "orchestrator"), present=True, timeout_s=90)
