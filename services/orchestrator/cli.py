@@ -47,10 +47,6 @@ from services.orchestrator.live import live_services
 
 EXIT_OK, EXIT_REMOTE, EXIT_USAGE, EXIT_UNAVAILABLE, EXIT_TIMEOUT = 0, 1, 2, 3, 4
 
-#: Longest a release may take (s): a transit, the way down, opening and the retreat, each bounded
-#: by the arm's own timeouts; this only bounds the wait for the reply.
-RELEASE_TIMEOUT_S = 120.0
-
 #: Arrays up to this many elements are printed in full by ``hitl call``; larger ones are summarized.
 PRINT_ARRAY_MAX_ELEMENTS = 64
 
@@ -298,6 +294,7 @@ def object_list(text: str) -> list[str]:
 
 
 def release(args: argparse.Namespace) -> int:
+    from services.orchestrator.pick import RELEASE_TIMEOUT_S
     with zenoh.open(zenoh_config(args)) as session:
         reply = call(session, keys.MOTION_RELEASE.key(keys.check_chunk(args.robot, "robot")), ReleaseRequest(),
                      ReleaseReply, RELEASE_TIMEOUT_S)
@@ -306,7 +303,7 @@ def release(args: argparse.Namespace) -> int:
 
 
 def sim_reset(args: argparse.Namespace) -> int:
-    from services.orchestrator.demo import DEMO_OBJECTS, scene_objects
+    from services.orchestrator.demo import scene_objects
 
     seed = int(np.random.default_rng().integers(0, 10_000)) if args.seed is None else args.seed
     objects = args.objects if args.objects is not None else scene_objects(seed)

@@ -39,7 +39,7 @@ from services.common.router import locators, open_router
 from services.common.watch import ServiceWatch
 from services.common.zerror import zenoh_message
 from services.orchestrator.live import live_services
-from services.orchestrator.pick import run_pick
+from services.orchestrator.pick import RELEASE_TIMEOUT_S, run_pick
 from services.orchestrator.system import System, load_system
 
 #: What the random scene is drawn from: objects the autonomous paths handle (boxes, cups, bottles,
@@ -56,8 +56,6 @@ LOG_DIR = Path(__file__).resolve().parents[2] / "run" / "demo"
 OBJECT_DB = LOG_DIR / "objects"
 #: Where the kept demo's console serves the page, when that port is free (else any free port).
 CONSOLE_PORT = 8080
-#: Longest putting the demo's object back may take (s).
-RELEASE_TIMEOUT_S = 90.0
 #: How long filling the database may take (s): about 5 s for DEMO_OBJECTS from empty, on 2 busy cores.
 FILL_TIMEOUT_S = 120.0
 

@@ -30,6 +30,9 @@ from services.common.watch import ServiceWatch
 
 #: Longest a whole task may take, confirmation included (s).
 TASK_TIMEOUT_S = 600.0
+#: Longest a release may take (s): a transit, the way down, opening and the retreat, each bounded
+#: by the arm's own timeouts; this only bounds the wait for the reply (hitl release, the demo, the console).
+RELEASE_TIMEOUT_S = 120.0
 
 
 #: Longest the closed-gripper ground truth may still be on its way when the task has answered (s).

@@ -40,7 +40,7 @@ from services.common.client import call
 from services.motion.assisted import NOTES
 from services.motion.assisted.controller import CHANNELS
 from services.orchestrator.console.drawing import data_url_jpeg, event_for_page
-from services.orchestrator.pick import TASK_TIMEOUT_S, call_while_alive
+from services.orchestrator.pick import RELEASE_TIMEOUT_S, TASK_TIMEOUT_S, call_while_alive
 from services.orchestrator.teleop import PUBLISH_HZ
 
 log = logging.getLogger("hitl.console")
@@ -63,8 +63,6 @@ VIEW0_ANGLE_TOLERANCE_RAD = float(np.radians(0.5))
 REMEMBERED_FRAMES = 16
 #: How long a query the person starts may take (s): a move to a view pose, a stop, a reset.
 VIEW_TIMEOUT_S, STOP_TIMEOUT_S, QUERY_TIMEOUT_S = 60.0, 5.0, 30.0
-#: Longest a release may take (s): a transit, the way down, opening and the retreat.
-RELEASE_TIMEOUT_S = 90.0
 #: Seconds a task waits for the person's approve or veto before it stops by itself.
 CONFIRM_TIMEOUT_S = 600.0
 
