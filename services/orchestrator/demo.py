@@ -32,7 +32,7 @@ from schemas.driver import ArmState
 from schemas.errors import HitlError
 from schemas.motion import ReleaseReply, ReleaseRequest, ViewRequest
 from schemas.orchestrator import TaskRequest
-from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
+from schemas.sim import GroundTruth, GroundTruthRequest, ObjectTruth, SimReset, SimScene
 from services.common.client import call
 from services.common.config import DEFAULT_ROUTER_ENDPOINT
 from services.common.router import locators, open_router
@@ -80,16 +80,22 @@ def scene_objects(seed: int) -> list[str]:
     return [str(name) for name in np.random.default_rng(seed).choice(DEMO_OBJECTS, size=3, replace=False)]
 
 
+def simulated_click(session: zenoh.Session, robot: str) -> tuple[ObjectTruth, tuple[float, float], tuple[int, int]]:
+    """Where the demo's user clicks (the simulated world only, ground truth for that alone): the
+    object the hand camera sees largest now, the median pixel (u, v) of its mask, and the image's
+    (height, width)."""
+    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
+    target = max(truth.objects, key=lambda o: np.count_nonzero(truth.instance_ids == o.instance_id))
+    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
+    return target, (float(np.median(cols)), float(np.median(rows))), truth.instance_ids.shape
+
+
 def pick_in_random_scene(session: zenoh.Session, robot: str, seed: int) -> bool:
     """A seeded random scene; the user clicks an object in view 0's image; the workflow picks it."""
     objects = scene_objects(seed)
     call(session, keys.SIM_RESET.key(robot), SimReset(seed=seed, objects=objects), SimScene, 60)
     call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
-    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    visible = [(int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects]
-    area, target = max(visible, key=lambda item: item[0])
-    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
-    pixel = (float(np.median(cols)), float(np.median(rows)))
+    target, pixel, _ = simulated_click(session, robot)
     print(f"scene (seed {seed}): {', '.join(objects)}; the user clicks the {target.name} at "
           f"({pixel[0]:.0f}, {pixel[1]:.0f}) in view 0", flush=True)
     return run_pick(session, robot, TaskRequest(pixel_uv=pixel, auto_confirm=True), as_json=False) == 0

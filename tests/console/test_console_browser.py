@@ -21,6 +21,7 @@ from schemas.orchestrator import WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call
 from services.core.gripper import BOX_EDGES
+from services.orchestrator.demo import simulated_click
 from tests.console.conftest import KNOWN_OBJECT, ROBOT
 
 pytestmark = pytest.mark.timeout(600)
@@ -81,12 +82,8 @@ def arm(system):
 def click_largest_object(page, session) -> tuple[str, int]:
     """Click the centre of the object that view 0 sees largest (ground truth picks the spot, as a
     person's eye would); returns its name and instance id."""
-    truth = call(session, keys.SIM_GROUND_TRUTH.key(ROBOT), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    area, target = max((int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects)
-    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
-    u, v = float(np.median(cols)), float(np.median(rows))
+    target, (u, v), (h, w) = simulated_click(session, ROBOT)
     box = page.locator("#view").bounding_box()
-    h, w = truth.instance_ids.shape
     page.click("#view", position={"x": u * box["width"] / w, "y": v * box["height"] / h})
     expect(page.locator("#pick")).to_be_enabled()
     return target.name, target.instance_id

@@ -8,7 +8,6 @@ import signal
 import subprocess
 import time
 
-import numpy as np
 import pytest
 import zenoh
 
@@ -16,13 +15,13 @@ from schemas import keys
 from schemas.driver import ArmState, CaptureRequest, FramesRequest, RGBDBurst
 from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskReply, TaskRequest
-from schemas.sim import GroundTruth, GroundTruthRequest
 from schemas.vision import ObjectsReply, ObjectsRequest
 from schemas.errors import CallTimeout, Unavailable
 from schemas.service import Health, HealthRequest
 from services.common.client import call
 from services.common.config import client_of
 from services.common.security import Credentials
+from services.orchestrator.demo import simulated_click
 from services.orchestrator.system import load_system
 from tests.conftest import REPO, free_port, wait_for_token
 
@@ -66,11 +65,8 @@ def pick_under_access_control(session) -> None:
     line and console ask besides (frames by id, the object list)."""
     robot = "demo"
     call(session, keys.MOTION_VIEW.key(robot), ViewRequest(index=0), ArmState, 60)
-    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    _, target = max((int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects)
-    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
-    reply = call(session, keys.ORCHESTRATOR_TASK.key(robot),
-                 TaskRequest(pixel_uv=(float(np.median(cols)), float(np.median(rows))), auto_confirm=True), TaskReply, 240)
+    _, pixel, _ = simulated_click(session, robot)
+    reply = call(session, keys.ORCHESTRATOR_TASK.key(robot), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 240)
     assert reply.path in ("a", "b1") and [s.stage for s in reply.stages][-1] == "execute", reply
     frame = call(session, keys.camera_capture().key(robot), CaptureRequest(n_frames=1), RGBDBurst, 30).frames[0]
     again = call(session, keys.camera_frames_by_id().key(robot), FramesRequest(frame_ids=[frame.frame_id]), RGBDBurst, 30)

@@ -14,13 +14,13 @@ from schemas.geometry import FRAME_BASE, FRAME_CAMERA, Pose
 from schemas.motion import ViewRequest
 from schemas.orchestrator import TaskRequest, WorkflowEvent
 from schemas.sensing import Intrinsics, RGBDFrame
-from schemas.sim import GroundTruth, GroundTruthRequest
 from schemas.vision import DetectReply, DetectRequest, SceneReply, SceneRequest
 from services.common.client import call
 from services.common.config import client_of
 from services.common.frames import FrameRing, FrameRingSettings, FrameSource
 from services.common.service import Service
 from services.motion.wiring import MotionConfig
+from services.orchestrator.demo import simulated_click
 from services.orchestrator.remote import Remote
 from services.orchestrator.workflow import REQUIRED_SERVICES, Workflow
 
@@ -85,10 +85,7 @@ def test_one_task_sends_each_frame_to_the_gpu_box_once(machines, sim):
     vision = built["vision"]
     # Where the user clicks: the largest object seen from view pose 0 (as `hitl demo` does).
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 30)
-    truth = call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    target = max(truth.objects, key=lambda o: np.count_nonzero(truth.instance_ids == o.instance_id))
-    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
-    pixel = (float(np.median(cols)), float(np.median(rows)))
+    _, pixel, _ = simulated_click(sim, "demo")
 
     events: list[WorkflowEvent] = []
     remote = Remote(sim, "demo")

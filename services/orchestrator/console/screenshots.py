@@ -15,23 +15,11 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from schemas import keys
-from schemas.sim import GroundTruth, GroundTruthRequest
-from services.common.client import call
 from services.orchestrator.console.browser import REPO, chromium, console_process
-from services.orchestrator.demo import running_system
+from services.orchestrator.demo import running_system, simulated_click
 
 #: Longest one stage of the page may take to appear (ms): a pick on 2 busy cores.
 STAGE_TIMEOUT_MS = 240_000
-
-
-def largest_object_pixel(session, robot: str) -> tuple[float, float, tuple[int, int]]:
-    truth = call(session, keys.SIM_GROUND_TRUTH.key(robot), GroundTruthRequest(with_mask=True), GroundTruth, 30)
-    _, target = max((int(np.count_nonzero(truth.instance_ids == o.instance_id)), o) for o in truth.objects)
-    rows, cols = np.nonzero(truth.instance_ids == target.instance_id)
-    return float(np.median(cols)), float(np.median(rows)), truth.instance_ids.shape
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
                                    timeout=STAGE_TIMEOUT_MS)
 
         def select_largest() -> None:
-            u, v, (h, w) = largest_object_pixel(system.session, system.robot)
+            _, (u, v), (h, w) = simulated_click(system.session, system.robot)
             box = page.locator("#view").bounding_box()
             page.click("#view", position={"x": u * box["width"] / w, "y": v * box["height"] / h})
 
