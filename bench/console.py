@@ -29,11 +29,10 @@ from schemas import codec, keys
 from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
 from schemas.grasp import Grasp
 from schemas.orchestrator import TaskView, WorkflowEvent
-from schemas.quality import CollisionBox
 from schemas.sensing import Intrinsics, PointCloud
 from services.common.router import locators, open_router
-from services.core.gripper import GRIPPER
 from services.orchestrator.console.browser import chromium, console_process
+from services.refine.wiring import collision_boxes_in_base
 
 ROBOT = keys.DEFAULT_ROBOT
 REPEATS = 40           # events of each kind per pass
@@ -55,8 +54,7 @@ def sample_events(task_id: int, rng: np.random.Generator) -> dict[str, WorkflowE
     T_grasp[:3, :3] = np.diag([1.0, -1.0, -1.0])
     T_grasp[:3, 3] = [0.5, 0.0, 0.06]
     grasp = Grasp(pose=Pose.from_matrix(T_grasp, FRAME_BASE, FRAME_GRIPPER), width_m=0.05, score=0.9)
-    boxes = [CollisionBox(name=name, corners_base=box.corners() @ T_grasp[:3, :3].T + T_grasp[:3, 3])
-             for name, box in GRIPPER.collision_boxes().items()]
+    boxes = collision_boxes_in_base(T_grasp)
     common = {"task_id": task_id, "path": "a"}
     return {
         "stage started": WorkflowEvent(stage="detect", status="started", **common),

@@ -59,7 +59,7 @@ def _summary(report: QualityReport | None) -> QualitySummary | None:
                           features=features)
 
 
-def _boxes(T_base_gripper: np.ndarray) -> list[CollisionBox]:
+def collision_boxes_in_base(T_base_gripper: np.ndarray) -> list[CollisionBox]:
     R, p = T_base_gripper[:3, :3], T_base_gripper[:3, 3]
     return [CollisionBox(name=name, corners_base=box.corners() @ R.T + p) for name, box in GRIPPER.collision_boxes().items()]
 
@@ -100,7 +100,7 @@ def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS,
                 for name, T in result.stage_poses.items()],
         quality_before=_summary(result.quality_before), quality_after=after,
         warnings=[str(w) for w in result.warnings], collision_points=result.collision_points,
-        boxes_initial=_boxes(T_initial), boxes_refined=_boxes(result.T_base_refined),
+        boxes_initial=collision_boxes_in_base(T_initial), boxes_refined=collision_boxes_in_base(result.T_base_refined),
         total_s=stage_s.get("total", 0.0), kept_initial=None if result.kept_initial is None else str(result.kept_initial))
 
 
