@@ -26,7 +26,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Callable, Iterator, TypeVar
+from typing import Callable, Iterator, Sequence, TypeVar
 
 import numpy as np
 
@@ -50,6 +50,16 @@ T = TypeVar("T")
 
 #: A task's message when the gripper holds the object: the only successful end (TaskReply.success).
 HOLDING = "holding the object"
+
+#: [choice] Grasp options refined at most before the best of them is taken. Sec. 5.2 keeps the
+#: best detected grasp of each direction "for later selection"; the workflow refines them in the
+#: detector's order (stored grasps: the steepest first) and takes the first that the refinement
+#: returns without a warning: one with a warning scored below Algorithm 6.2's threshold, saw no
+#: silhouette, stayed shallow or in collision (services/refine/refinement/result.py). A pick
+#: executed the detector's low side grasp of a small box, refined to score 0 with
+#: shallow_grasp and no_silhouette, and closed on nothing (1 of 12 picks of the workflow test's
+#: scene). An extra option costs one refinement (about 0.1 s), and only after a doubtful one.
+REFINED_OPTIONS_MAX = 3
 
 
 class Stage(StrEnum):
@@ -113,6 +123,8 @@ class FirstLook:
 
     initial: Grasp | None
     segmented: SegmentReply | None = None
+    options: list[Grasp] = field(default_factory=list)
+    """Every detected grasp in the detector's order (``initial`` is the first)."""
 
 
 #: The services a task needs; the death of any of them ends the running task at once. The
@@ -294,7 +306,7 @@ class Workflow:
             shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
         if detected.grasps:
             self._prepare(task, burst[0], pixel)
-            return FirstLook(detected.grasps[0])
+            return FirstLook(detected.grasps[0], options=list(detected.grasps))
         with self._stage(task, Stage.SEGMENT) as shown:
             seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=ids(burst)),
                                            self.timeouts.segment_s)
@@ -339,8 +351,9 @@ class Workflow:
         if seg is not None and seg.mask is not None and seen_in is not None:
             silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seen_in.intrinsics,
                                     T_base_cam=seen_in.T_base_cam)
-        return self._refine_confirm_execute(task, frame0, pixel, RefineRequest(
-            grasp=seen.initial, object=scene.object, scene=scene.scene, silhouette=silhouette))
+        return self._refine_confirm_execute(task, frame0, pixel, [
+            RefineRequest(grasp=grasp, object=scene.object, scene=scene.scene, silhouette=silhouette)
+            for grasp in (seen.options or [seen.initial])])
 
     def _locate(self, task: Task, burst: list[RGBDFrame]) -> LocateReply:
         name, pixel = task.request.object_name, task.request.pixel_uv
@@ -373,26 +386,28 @@ class Workflow:
             scene = self._call(task, keys.VISION_SCENE, SceneRequest(views=ids(views), pixel_uv=pixel, mask=located.mask),
                                self.timeouts.fuse_s)
             shown.update(cloud=located.model, scene=scene.scene, message=f"scene {len(scene.scene.points_m)} points")
-        grasp = min(located.grasps, key=approach_rise, default=None)
         silhouette = None
         if located.mask is not None:
             silhouette = CameraMask(mask=located.mask.astype(np.uint8), intrinsics=burst[0].intrinsics,
                                     T_base_cam=burst[0].T_base_cam)
-        # Of the stored grasps, the one that comes most steeply from above [choice]: top-down is the
+        # The stored grasps, the one that comes most steeply from above first [choice]: top-down is the
         # default direction (sec. 7.1) and reaches over clutter, and the pose of a symmetric object is
         # any of its look-alikes, so the stored order says little in B. The model is the object's
         # cloud: complete, where the views see one side. No stored grasp: the universal default
         # grasp over the model, as on path b1.
-        return self._refine_confirm_execute(task, burst[0], pixel, RefineRequest(
-            grasp=grasp, object=located.model, scene=scene.scene, silhouette=silhouette))
+        return self._refine_confirm_execute(task, burst[0], pixel, [
+            RefineRequest(grasp=grasp, object=located.model, scene=scene.scene, silhouette=silhouette)
+            for grasp in (sorted(located.grasps, key=approach_rise) or [None])])
 
-    def _refine_confirm_execute(self, task: Task, frame0: RGBDFrame, pixel, request: RefineRequest) -> str:
+    def _refine_confirm_execute(self, task: Task, frame0: RGBDFrame, pixel, requests: list[RefineRequest]) -> str:
+        """Refine the options (REFINED_OPTIONS_MAX), ask the user about the chosen one, execute it."""
         with self._stage(task, Stage.REFINE) as shown:
-            refined: RefineReply = self._call(task, keys.REFINE_GRASP, request, self.timeouts.refine_s)
+            chosen, tried = refine_options(
+                requests, lambda request: self._call(task, keys.REFINE_GRASP, request, self.timeouts.refine_s))
+            refined = tried[chosen]
             task.initial, task.refined = refined.initial, refined.refined
             shown.update(initial=refined.initial, refined=refined.refined, boxes_initial=refined.boxes_initial,
-                         boxes_refined=refined.boxes_refined,
-                         message=", ".join(refined.warnings) or f"score {refined.refined.score:.2f}")
+                         boxes_refined=refined.boxes_refined, message=options_message(chosen, tried))
         if not self._confirm(task, refined):
             return self._assist(task, frame0, pixel, "the user vetoed the grasp")
         with self._stage(task, Stage.EXECUTE) as shown:
@@ -448,6 +463,35 @@ class Workflow:
         task.cancel.set()
         self._stop_arm()
         return task.task_id
+
+
+def refine_options(options: Sequence[T], refine: Callable[[T], RefineReply],
+                   most: int = REFINED_OPTIONS_MAX) -> tuple[int, list[RefineReply]]:
+    """Refine ``options`` in their order until a reply comes back without a warning, at most
+    ``most`` of them; the index of the chosen reply (the first without a warning, else the highest
+    refined score, the earlier on a tie) and every reply, in order."""
+    if not options:
+        raise ValueError("no grasp option to refine")
+    tried: list[RefineReply] = []
+    for option in options[:most]:
+        tried.append(refine(option))
+        if not tried[-1].warnings:
+            break
+    chosen = max(range(len(tried)), key=lambda i: (not tried[i].warnings, tried[i].refined.score, -i))
+    return chosen, tried
+
+
+def options_message(chosen: int, tried: list[RefineReply]) -> str:
+    """What the refine stage tells the user: the chosen grasp's warnings or score and, when it is
+    not the first option, why each one before it was passed over."""
+    def said(reply: RefineReply) -> str:
+        return ", ".join(reply.warnings) or f"score {reply.refined.score:.2f}"
+
+    if len(tried) == 1:
+        return said(tried[0])
+    others = "; ".join(f"option {i + 1}: {said(r)} (score {r.refined.score:.2f})"
+                       for i, r in enumerate(tried) if i != chosen)
+    return f"option {chosen + 1} of {len(tried)} refined: {said(tried[chosen])}; {others}"
 
 
 def check_pixel(pixel: tuple[float, float], intrinsics: Intrinsics) -> None:
