@@ -32,7 +32,7 @@ import numpy as np
 
 from schemas import keys
 from schemas.driver import CaptureRequest
-from schemas.errors import BadRequest, HitlError, NotFound, Stopped, Unavailable
+from schemas.errors import BadRequest, HitlError, NotFound, Stopped
 from schemas.geometry import FRAME_BASE
 from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
@@ -101,6 +101,8 @@ class Task:
     refined: Grasp | None = None
     failure: HitlError | None = None
     """Set when a service the task needs dies: the running stage ends with it."""
+    losing: bool = False
+    """A service the task needs was lost: its failure is on its way."""
 
     def record(self, stage: str, start: float, seconds: float) -> None:
         self.stages.append(StageTime(stage=stage, seconds=seconds, start_s=start - self.started))
@@ -132,6 +134,7 @@ class Workflow:
         self.publish = publish
         self.timeouts = timeouts
         self.current: Task | None = None
+        self._losing = threading.Lock()
         self._intrinsics: Intrinsics | None = None
         """The hand camera's, from its latest frame: the image a task's pixel must lie in."""
         remote.on_lost(self._service_lost)
@@ -151,15 +154,26 @@ class Workflow:
             raise task.failure or Stopped(f"cancelled during {spec.service}/{spec.name}") from None
 
     def _service_lost(self, name: str) -> None:
-        """From a Zenoh thread: a service died. A task that needs it fails now, and the arm stops."""
+        """From a Zenoh thread: a service died (or the link to it). A task that needs it fails now,
+        and the arm stops."""
         task = self.current
-        if task is None or name not in REQUIRED_SERVICES or task.failure is not None:
+        if task is None or name not in REQUIRED_SERVICES:
             return
-        task.failure = Unavailable(f"the {name} service died during the task", service=name)
+        with self._losing:
+            if task.losing:
+                return
+            task.losing = True
+        threading.Thread(target=self._fail_on_loss, args=(task, name), daemon=True).start()
+
+    def _fail_on_loss(self, task: Task, name: str) -> None:
+        failure = self.remote.loss(name, "the task")   # a death, or a link that took several services
+        if task.failure is not None:
+            return
+        task.failure = failure
         self.publish(WorkflowEvent(task_id=task.task_id, stage="select", status="failed", path=task.path,
                                    message=str(task.failure)))
         task.cancel.set()
-        threading.Thread(target=self._stop_arm, daemon=True).start()
+        self._stop_arm()
 
     def _caller_gone(self, task: Task) -> None:
         """From a timer thread: the task's caller stopped waiting. Nobody would see the outcome, so
