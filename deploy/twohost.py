@@ -7,7 +7,12 @@ deploy/supervise.sh exactly as on a robot, with mutual TLS and the ACL on; the r
 mTLS across the veth pair. A third namespace ``hitl-x`` (10.14.1.3, a stranger on the GPU box's
 network, routed through it) and a process inside each host without credentials replay the
 issue's attacks. Every attack must be refused, and a positive control (the operator sees every
-service healthy from both hosts) must pass. Results: bench/results/twohost.json.
+service healthy from both hosts) must pass. Then, as the operator inside the wheelchair, a pick
+across both hosts, and the link between them cut mid-pick (issue 14, item 7): once during the scan
+(detect, on the GPU box, is needed then), once during the grasp's execution (which needs nothing
+from it). Each cut must reach the user within a second (or the grasp complete), the arm come to
+rest, every service be back once the link is, and the next pick complete.
+Results: bench/results/twohost.json.
 
     sudo PYTHONPATH=$PWD .venv/bin/python deploy/twohost.py [--keep]
 """
@@ -201,6 +206,151 @@ def attack_main(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- a pick across both hosts, and the link between them cut mid-pick (run inside the wheelchair:
+# ``twohost.py linkcut ...``) ------------------------------------------------------------------
+
+#: The GPU box's end of the link between the two computers: set down, it is a pulled cable (the
+#: wheelchair's end loses its carrier too).
+LINK = (GPU, "hitl-g0")
+#: A cut must reach the user within this long (s) [issue 14, item 7].
+REPORT_GOAL_S = 1.0
+#: Where the cut strikes: the scan (the first look runs detect on the GPU box while the arm moves)
+#: or the grasp's execution (which needs nothing from the GPU box).
+CUT_DURING = ("scan", "execute")
+
+
+def set_link(up: bool) -> float:
+    """The link between the two hosts up or down; returns when it is (``time.monotonic()``)."""
+    ns, dev = LINK
+    sh("ip", "-n", ns, "link", "set", dev, "up" if up else "down")
+    return time.monotonic()
+
+
+class Events:
+    """The orchestrator's events as they arrive here, each with its arrival time."""
+
+    def __init__(self, session) -> None:
+        from schemas import codec, keys
+        from schemas.orchestrator import WorkflowEvent
+
+        self.seen: list[tuple[float, WorkflowEvent]] = []
+        self._arrived = threading.Condition()
+        self._decode = lambda sample: codec.decode(sample.payload.to_bytes(), WorkflowEvent)
+        self._sub = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key(ROBOT), self._on)
+
+    def _on(self, sample) -> None:
+        event = self._decode(sample)
+        with self._arrived:
+            self.seen.append((time.monotonic(), event))
+            self._arrived.notify_all()
+
+    def wait(self, stage: str, status: str, since: float, timeout_s: float) -> bool:
+        with self._arrived:
+            return self._arrived.wait_for(lambda: self.first(stage, status, since) is not None, timeout_s)
+
+    def first(self, stage: str | None, status: str, since: float):
+        """The first (arrival time, event) after ``since`` of that status (and stage), or None."""
+        return next(((at, e) for at, e in self.seen if at > since and e.status == status and
+                     stage in (None, e.stage)), None)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def timed_pick(session, pixel) -> dict:
+    """One task at ``pixel``, auto-confirmed, as ``hitl pick --yes`` runs it: its reply or error."""
+    from bench.faults import task
+    from schemas.errors import HitlError
+
+    start = time.monotonic()
+    try:
+        reply = task(session, pixel)
+        out = {"completed": True, "success": reply.success, "path": reply.path, "message": reply.message}
+    except HitlError as exc:
+        out = {"completed": False, "success": False, "path": exc.detail.get("path"),
+               "message": f"{exc.code.value}: {exc.message}"}
+    return out | {"seconds": round(time.monotonic() - start, 2), "ended": time.monotonic()}
+
+
+def services_back(session, timeout_s: float) -> bool:
+    """Poll until the operator sees every service healthy (as the positive control does)."""
+    from services.orchestrator.live import live_services
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if sum(r.get("status") == "ok" for r in live_services(session, ROBOT)) == 8:
+            return True
+        time.sleep(0.5)
+    return False
+
+
+def cut_mid_pick(session, events: Events, during: str) -> dict:
+    """A pick; the link cut as the ``during`` stage begins (the scan: the arm's first move); when
+    the task has answered and the arm is still, the link restored; the services back; the next pick."""
+    from bench.faults import Arm, click, retry
+    from services.common.watch import ServiceWatch
+
+    pixel = retry(lambda: click(session))
+    arm = Arm(session)
+    lost: dict[str, float] = {}
+    watch = ServiceWatch(session, ROBOT, None, lambda name: lost.setdefault(name, time.monotonic()))
+    outcome: dict = {}
+    started = time.monotonic()
+    worker = threading.Thread(target=lambda: outcome.update(timed_pick(session, pixel)), daemon=True)
+    worker.start()
+    began = arm.wait_moving(started, 60) if during == "scan" else events.wait("execute", "started", started, 300)
+    if not began:
+        worker.join(300)
+        arm.close()
+        watch.close()
+        return {"cut_during": during, "error": f"the {during} never began", "pick": outcome}
+    cut = set_link(False)
+    try:
+        worker.join(300)
+        still = arm.after(cut, timeout_s=30)
+    finally:
+        restored = set_link(True)
+    arm.close()
+    failed = events.first(None, "failed", cut)
+    result = {"cut_during": during, "report": outcome.get("message"), "completed": outcome.get("completed"),
+              "success": outcome.get("success"), "path": outcome.get("path"),
+              "reported_s": round(outcome["ended"] - cut, 3) if "ended" in outcome else None,
+              "event": None if failed is None else {"after_s": round(failed[0] - cut, 3), "stage": failed[1].stage,
+                                                   "message": failed[1].message},
+              "tokens_lost_s": {name: round(at - cut, 3) for name, at in sorted(lost.items())},
+              **still, "link_down_s": round(restored - cut, 2)}
+    watch.close()
+    back = services_back(session, 120)
+    result["back_s"] = round(time.monotonic() - restored, 2) if back else None
+    following = timed_pick(session, retry(lambda: click(session)))
+    following.pop("ended")
+    return result | {"next_pick": following}
+
+
+def linkcut_main(args: argparse.Namespace) -> int:
+    """Inside the wheelchair, as the operator: a pick across both hosts, then the link cut during a
+    pick's scan and during another's grasp execution. One JSON object per case."""
+    import zenoh
+
+    from bench.faults import click, retry
+    from services.common.config import client_of
+    from services.common.security import Credentials
+
+    session = zenoh.open(client_of(args.endpoint, Credentials(Path(args.pki), "operator")))
+    events = Events(session)
+    try:
+        pick = timed_pick(session, retry(lambda: click(session)))
+        pick.pop("ended")
+        print(json.dumps({"case": "pick across both hosts", **pick}), flush=True)
+        for during in CUT_DURING:
+            print(json.dumps({"case": f"link cut during the {during}", **cut_mid_pick(session, events, during)}),
+                  flush=True)
+    finally:
+        events.close()
+        session.close()
+    return 0
+
+
 # --- the driver --------------------------------------------------------------------------------
 
 def run_attacker(ns: str, where: str, endpoints: list[str], pki: Path, rogue_pki: Path,
@@ -272,6 +422,60 @@ def positive_control(pki: Path, ns: str, endpoint: str) -> dict:
             "passed": len(ok) == 8, "detail": out.stderr[-300:]}
 
 
+def run_link_cut(pki: Path) -> dict:
+    """The pick across both hosts and the link cuts (:func:`linkcut_main`, inside the wheelchair),
+    judged: the pick completes; a cut is reported within a second (a cut during the execution may
+    instead let the grasp complete: it needs nothing from the GPU box), the arm comes to rest, every
+    service is back once the link is, and the next pick completes."""
+    cmd = in_ns(WC, sys.executable, str(Path(__file__).resolve()), "linkcut", "--pki", str(pki),
+                f"tls/127.0.0.1:{WC_PORT}")
+    try:
+        out = subprocess.run(cmd, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True,
+                             timeout=1200)
+        cases = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+        trouble = "" if out.returncode == 0 else out.stderr[-600:]
+    except subprocess.TimeoutExpired as exc:
+        cases, trouble = [json.loads(line) for line in (exc.stdout or b"").decode().splitlines()
+                          if line.startswith("{")], "the link-cut process ran past 1200 s"
+    finally:
+        set_link(True)   # whatever happened to the process that cut it
+    for case in cases:
+        if "cut_during" not in case:
+            case["criteria"] = {"completed": bool(case.get("completed"))}
+            continue
+        reported = case.get("reported_s") is not None and case["reported_s"] < REPORT_GOAL_S
+        goal = f"reported within {REPORT_GOAL_S:g} s"
+        if case["cut_during"] == "execute":   # the grasp needs nothing from the GPU box: it may complete
+            goal, reported = f"{goal} or the grasp completed", reported or bool(case.get("success"))
+        case["criteria"] = {goal: reported,
+                            "arm still": case.get("arm_still_s") is not None,
+                            "services back": case.get("back_s") is not None,
+                            "next pick completed": bool(case.get("next_pick", {}).get("completed"))}
+    for case in cases:
+        case["passed"] = all(case["criteria"].values())
+    passed = len(cases) == 1 + len(CUT_DURING) and all(c["passed"] for c in cases) and not trouble
+    return {"link": f"{LINK[1]} (in {LINK[0]}) set down and up again", "report_goal_s": REPORT_GOAL_S,
+            "passed": passed, "cases": cases, **({"trouble": trouble} if trouble else {})}
+
+
+def print_link_cut(link_cut: dict) -> None:
+    for c in link_cut.get("cases", []):
+        verdict = "ok" if c["passed"] else "FAILED"
+        if "cut_during" not in c:
+            print(f"{verdict}  {c['case']}: path {c.get('path')}, success={c.get('success')}, {c.get('seconds')} s: "
+                  f"{c.get('message')}")
+            continue
+        nxt = c.get("next_pick", {})
+        answer = "the grasp completed" if c.get("success") else f"reported (goal < {REPORT_GOAL_S:g} s)"
+        print(f"{verdict}  {c['case']}: {answer} {c.get('reported_s')} s after the cut: "
+              f"{c.get('report')!r}; arm still after {c.get('arm_still_s')} s, the gripper travelled "
+              f"{c.get('travelled_m')} m after the cut; tokens lost (s after the cut) {c.get('tokens_lost_s')}; "
+              f"services back {c.get('back_s')} s after the link; next pick success={nxt.get('success')} "
+              f"{nxt.get('message')!r}" + "".join(f"; NOT {k}" for k, v in c["criteria"].items() if not v))
+    if link_cut.get("trouble") or len(link_cut.get("cases", [])) != 1 + len(CUT_DURING):
+        print(f"FAILED  link cut: {len(link_cut.get('cases', []))} cases; {link_cut.get('trouble', '')}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command")
@@ -281,10 +485,15 @@ def main(argv: list[str] | None = None) -> int:
     a.add_argument("--rogue-pki", required=True)
     a.add_argument("--principal", default=None)
     a.add_argument("endpoints", nargs="+")
+    cut = sub.add_parser("linkcut")
+    cut.add_argument("--pki", required=True)
+    cut.add_argument("endpoint")
     parser.add_argument("--keep", action="store_true", help="leave the namespaces and supervisors up")
     args = parser.parse_args(argv)
     if args.command == "attack":
         return attack_main(args)
+    if args.command == "linkcut":
+        return linkcut_main(args)
     if os.geteuid() != 0 or not shutil.which("ip"):
         print("twohost: needs root and iproute2 (ip netns)", file=sys.stderr)
         return 2
@@ -297,6 +506,7 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     rows: list[dict] = []
     controls: list[dict] = []
+    link_cut: dict = {"passed": False, "cases": [], "trouble": "not run"}
     try:
         net_up()
         for ns, machine in ((GPU, "gpu-box"), (WC, "wheelchair")):
@@ -341,6 +551,7 @@ def main(argv: list[str] | None = None) -> int:
             while time.monotonic() < deadline and not positive_control(pki, WC, f"tls/127.0.0.1:{WC_PORT}")["passed"]:
                 time.sleep(1)
         controls.append(positive_control(pki, WC, f"tls/127.0.0.1:{WC_PORT}"))
+        link_cut = run_link_cut(pki)
     except Exception as exc:  # recorded as a failure, with what ran before it
         controls.append({"from": "driver", "check": "the run itself", "services_ok": [], "passed": False,
                          "detail": f"{type(exc).__name__}: {exc}"[:600]})
@@ -353,20 +564,22 @@ def main(argv: list[str] | None = None) -> int:
     result = {"what": "deploy/twohost.py: two network namespaces, both supervisors, mTLS + ACL; the issue's attacks",
               "machine": platform.node(), "when": time.strftime("%Y-%m-%d %H:%M:%S"),
               "seconds": round(time.monotonic() - started, 1), "attacks": len(rows), "refused": refused,
-              "controls_passed": all(c["passed"] for c in controls), "controls": controls, "rows": rows}
+              "controls_passed": all(c["passed"] for c in controls), "controls": controls, "rows": rows,
+              "link_cut": link_cut}
     RESULTS.write_text(json.dumps(result, indent=1) + "\n")
     for r in rows:
         print(f"{'REFUSED' if r['refused'] else 'GOT THROUGH'}  [{r['from']}] {r['attack']}: {r['detail']}")
     for c in controls:
         print(f"{'ok' if c['passed'] else 'FAILED'}  control [{c['from']}] {c['check']}: {c['services_ok']}")
+    print_link_cut(link_cut)
     print(f"{refused} of {len(rows)} attacks refused; controls {'passed' if result['controls_passed'] else 'FAILED'}; "
-          f"results in {RESULTS.relative_to(REPO)}")
-    ok = refused == len(rows) and result["controls_passed"]
+          f"link cut {'passed' if link_cut['passed'] else 'FAILED'}; results in {RESULTS.relative_to(REPO)}")
+    ok = refused == len(rows) and result["controls_passed"] and link_cut["passed"]
     if ok and not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     else:
         print(f"logs and certificates kept in {work}")
-    return 0 if refused == len(rows) and result["controls_passed"] else 1
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
