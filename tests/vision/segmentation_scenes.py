@@ -97,6 +97,28 @@ def uniform_views() -> tuple[View, ...]:
     return tuple(_view(world, center, *v, 1, gt) for v in VIEWS)
 
 
+#: A toothbrush lying on the table (its handle 8-10 mm high, about 17 px wide) seen from view pose
+#: 0, as in `make eval`'s HitL scene 4, where the model-free segmenter found nothing (issue 13).
+TOOTHBRUSH_SEED = 1874364848
+
+
+@functools.lru_cache(maxsize=None)
+def toothbrush_from_view_pose_0() -> View:
+    """The toothbrush scene seen from the motion service's view pose 0, one frame."""
+    from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+    from services.motion.wiring import MotionConfig
+
+    world = _world()
+    gt = world.reset(TOOTHBRUSH_SEED, ["toothbrush"])
+    view = MotionConfig().view_poses[0]
+    world.move_to(Pose(parent=FRAME_BASE, child=FRAME_GRIPPER, position_m=view.position_m,
+                       orientation_xyzw=view.orientation_xyzw).matrix(), 0.5)
+    assert world.run_until_idle()
+    frames, instance_ids = world.capture_with_ids(1)
+    return View(tuple(frames), tuple(instance_ids), tuple(g.name for g in gt),
+                tuple(float(g.bounds_base[1, 2] - g.bounds_base[0, 2]) for g in gt), (np.inf,))
+
+
 @functools.lru_cache(maxsize=None)
 def segmented(kind: str, index: int = 0, frame: int = 0):
     """The model-free segmenter's instances of a cached view's frame."""

@@ -1,5 +1,5 @@
 """The model-free segmenter on simulated frames: a clicked mug, touching clutter, touching objects of
-one colour, phones lying flat (one too thin for depth)."""
+one colour, phones lying flat (one too thin for depth), a toothbrush's narrow raised handle."""
 from __future__ import annotations
 
 import numpy as np
@@ -118,3 +118,16 @@ def test_a_phone_too_thin_for_depth_is_found_by_its_colour(uniform):
         chosen = select_at_pixel(instances, click_points(view.instance_ids[0])[phone])
         assert chosen is not None and chosen.class_name == "flat"
         assert iou(chosen.mask, view.instance_ids[0] == phone) >= 0.8
+
+
+def test_a_narrow_raised_object_that_depth_cuts_into_crumbs_is_found_by_its_colour():
+    # Noise creases run along the toothbrush's narrow top and cut it into pieces smaller than a
+    # seed: before its unseeded raised parts were seeded by colour, this click found nothing.
+    from services.vision.segmentation import make_segmenter
+
+    view = scenes.toothbrush_from_view_pose_0()
+    truth = view.instance_ids[0] == 1
+    assert HEIGHT_MIN_M < view.heights_m[0] < 0.02                 # raised, but only just
+    (_, pixel), = click_points(view.instance_ids[0]).items()
+    chosen = select_at_pixel(make_segmenter().segment_at(view.frames[0], pixel), pixel)
+    assert chosen is not None and iou(chosen.mask, truth) >= 0.8

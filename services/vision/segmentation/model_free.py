@@ -6,7 +6,8 @@
    apart here: where two objects touch, their surfaces meet at a jump or a concave crease.
 3. Flat objects that depth cannot separate from the support (a phone or a spoon lying flat): pixels
    whose colour differs from the support's local colour (a median over a large window, objects
-   left out) are seeds too.
+   left out) are seeds too; so are those of a raised part that the cuts left without any seed
+   (a toothbrush's narrow handle), there cut only at colour edges and depth jumps.
 4. Growing back: a watershed over the colour gradient (jumps and creases raised) grows the seeds
    and the support over the cut bands and the depth holes, so mask boundaries follow colour edges.
 5. Merging (``merging.py``): neighbouring pieces of one object join (a cup's inside, a handle,
@@ -304,7 +305,16 @@ class ModelFreeSegmenter(Segmenter):
         seeds = self._pieces(geo.above & ~cut, pixel_area, first_label=_SEED_BACKGROUND + 1)
         if geo.plane is not None:
             de = self._distance_to_support_colour(lab, geo, k.fx_px)
-            flat = (de > cfg.flat_object_de) & (geo.support | ~geo.valid) & ~cut
+            # A raised part that the cuts left without any seed (a toothbrush's 8 mm handle, its
+            # narrow top cut along by noise creases into pieces under min_piece_area_m2) is seeded
+            # by its colour like a flat object, cut there only where colour or depth jumps: where
+            # depth gave a seed, nothing changes, so touching objects still part at their creases.
+            _, raised = cv2.connectedComponents(geo.above.astype(np.uint8), connectivity=8)
+            seeded = np.unique(raised[seeds > _SEED_BACKGROUND])
+            unseeded = geo.above & ~np.isin(raised, seeded[seeded > 0])
+            colour_cut = cv2.dilate((geo.jump | (gradient > cfg.colour_edge_de)).astype(np.uint8),
+                                    np.ones((3, 3), np.uint8)).astype(bool)
+            flat = (de > cfg.flat_object_de) & (((geo.support | ~geo.valid) & ~cut) | (unseeded & ~colour_cut))
             flat = cv2.morphologyEx(flat.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
             first = max(int(seeds.max()), _SEED_BACKGROUND) + 1
             flat_seeds = self._pieces(flat & (seeds == 0), pixel_area, first_label=first)
