@@ -8,8 +8,8 @@
 #   make soak      200 picks in a row (make soak-quick: 10), bench/results/soak.json
 #   make up/down   both machines' supervisors on this one (loopback, two routers, mTLS + ACL)
 #   make certs     the CA and one certificate per principal in deploy/pki/ (idempotent)
-#   make test-twohost  (root) the two-host deploy in network namespaces, the issue's attacks
-#                  replayed: bench/results/twohost.json
+#   make test-twohost  (root) the two-host deploy in network namespaces: the issue's attacks
+#                  replayed, a pick across both, the link cut mid-pick: bench/results/twohost.json
 #   make supervisord  write deploy/<machine>/supervisord.conf from deploy/system.toml
 #   make eval      the dissertation's chapter-8 experiments in the sim: experiments/results/report.md
 #   make fuzz      every query key driven by its JSON Schema plus byte mutations, 10,000 inputs per key

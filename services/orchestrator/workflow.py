@@ -32,7 +32,7 @@ import numpy as np
 
 from schemas import keys
 from schemas.driver import CaptureRequest
-from schemas.errors import BadRequest, HitlError, NotFound, Stopped
+from schemas.errors import BadRequest, ErrorCode, HitlError, NotFound, RemoteError, Stopped
 from schemas.geometry import FRAME_BASE
 from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
@@ -164,9 +164,20 @@ class Workflow:
         try:
             return self.remote.call(spec, request, timeout_s, task.cancel)
         except Stopped:
-            if task.losing:   # the arm was stopped for a lost service: its report follows within LOST_TOGETHER_S
-                task.failed.wait(1.0)
-            raise task.failure or Stopped(f"cancelled during {spec.service}/{spec.name}") from None
+            raise self._failure_of(task) or Stopped(f"cancelled during {spec.service}/{spec.name}") from None
+        except RemoteError as exc:
+            failure = self._failure_of(task) if exc.code == ErrorCode.STOPPED else None
+            if failure is None:
+                raise
+            raise failure from None   # motion stopped the arm because a service was lost: say that
+
+    @staticmethod
+    def _failure_of(task: Task) -> HitlError | None:
+        """What ended ``task``, if anything did; a lost service's report follows its arm stop
+        within ``remote.LOST_TOGETHER_S``, and is waited for."""
+        if task.losing:
+            task.failed.wait(1.0)
+        return task.failure
 
     def _service_lost(self, name: str) -> None:
         """From a Zenoh thread: a service died (or the link to it). A task that needs it fails now,
