@@ -170,6 +170,7 @@ class Pipeline:
         from schemas.errors import HitlError
         from schemas.quality import CameraMask, RefineRequest
         from schemas.vision import VOTING_FRAMES, DetectRequest, SceneRequest
+        from services.orchestrator.workflow import refine_options
         from services.refine import wiring as refine_wiring
         from services.vision import wiring as vision_wiring
 
@@ -204,9 +205,13 @@ class Pipeline:
                     views, params=self.vision.fusion)
             stage = "refinement_refused"
             with _timed(t, "refine"):
-                refined = refine_wiring.grasp(
-                    RefineRequest(grasp=initial, object=fused.object, scene=fused.scene, silhouette=silhouette),
-                    self.refine.refinement, self.refine.arm.pregrasp_distance_m)
+                # As the workflow does: the detector's options refined in order until one has no warning.
+                chosen, tried = refine_options(
+                    detected.grasps or [None],
+                    lambda grasp: refine_wiring.grasp(
+                        RefineRequest(grasp=grasp, object=fused.object, scene=fused.scene, silhouette=silhouette),
+                        self.refine.refinement, self.refine.arm.pregrasp_distance_m))
+                refined = tried[chosen]
         except HitlError as exc:
             why = f"{stage}: {exc}"
             if initial is not None:
@@ -216,11 +221,12 @@ class Pipeline:
             return Outcome(scene, path, detector, Attempt(cause=why), seconds=t, error=str(exc))
         with _timed(t, "trials"):
             detector = (Attempt(cause="no_detection") if initial is None
-                        else self._attempt(scene, refined.initial.pose.matrix()))
+                        else self._attempt(scene, initial.pose.matrix()))   # the detector's best, whichever was refined
             hitl = self._attempt(scene, refined.refined.pose.matrix())
         # REFINE's reply names why it kept the initial grasp (issue 13, defect 5); older replies lack it.
         kept = refined.kept_initial
-        warnings = list(refined.warnings) + ([f"kept_initial: {kept}"] if kept else [])
+        warnings = list(refined.warnings) + ([f"kept_initial: {kept}"] if kept else []) + \
+            ([f"refined option {chosen + 1} of {len(tried)}"] if chosen else [])
         return Outcome(scene, path, detector, hitl, warnings=warnings, seconds=t)
 
     def _scan(self, scene: Scene, t: dict[str, float]):
