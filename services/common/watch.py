@@ -14,6 +14,11 @@ import zenoh
 from schemas import keys
 
 
+#: How long after one service's token goes the news of others lost with it is waited for (s)
+#: [choice: a lost link or router takes every token behind it at once, and their news arrives
+#: within milliseconds]: the orchestrator and ``hitl pick`` tell a lost link from one death by it.
+LOST_TOGETHER_S = 0.1
+
 class ServiceWatch:
     """Tracks which services of one robot hold their tokens; calls ``on_lost(name)`` when a watched
     one disappears. Callbacks run on a Zenoh thread: keep them short."""

@@ -26,7 +26,7 @@ from schemas.errors import HitlError, Unavailable
 from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call
-from services.common.watch import ServiceWatch
+from services.common.watch import LOST_TOGETHER_S, ServiceWatch
 
 #: Longest a whole task may take, confirmation included (s).
 TASK_TIMEOUT_S = 600.0
@@ -44,8 +44,6 @@ ROTATION_WEIGHT_M_PER_RAD = 0.05
 #: Longest the news of a service's death (its token gone) may trail its queries' end (s) [choice:
 #: both travel the same router at once, so the token's follows within milliseconds].
 DEATH_NEWS_S = 0.5
-#: How long after a death every other token must have gone too for it to be a lost link (s) [choice].
-LINK_LOSS_NEWS_S = 0.1
 
 
 def call_while_alive(session: zenoh.Session, robot: str, service: str, key: str, request, reply_type, timeout_s: float):
@@ -65,7 +63,7 @@ def call_while_alive(session: zenoh.Session, robot: str, service: str, key: str,
     threading.Thread(target=run, name=f"call:{key}", daemon=True).start()
     def death() -> Unavailable:
         # A lost router takes every token at once; a dead process only its own.
-        time.sleep(LINK_LOSS_NEWS_S)   # the other tokens' news, if it was the router that went
+        time.sleep(LOST_TOGETHER_S)   # the other tokens' news, if it was the router that went
         if not watch.alive():
             return Unavailable(f"the link to the system was lost during the task (no service is reachable); the "
                                f"motion service stops the arm when its commander is gone", service=service,

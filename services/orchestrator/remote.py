@@ -21,14 +21,9 @@ from schemas.base import Message
 from schemas.errors import Stopped, Unavailable
 from schemas.keys import QuerySpec
 from services.common.client import call
-from services.common.watch import ServiceWatch
+from services.common.watch import LOST_TOGETHER_S, ServiceWatch
 
 R = TypeVar("R", bound=Message)
-
-#: How long after a service's token goes the news of others lost with it is waited for (s) [choice:
-#: a lost link takes every token behind it at once and their news arrives within milliseconds;
-#: ``hitl pick`` waits as long to tell a lost link from a dead orchestrator, pick.LINK_LOSS_NEWS_S].
-LOST_TOGETHER_S = 0.1
 
 
 class Remote:
