@@ -124,10 +124,14 @@ class Task:
 class FirstLook:
     """What view 0's burst told before the arm reached view 1: a detected grasp, or the segmentation."""
 
-    initial: Grasp | None
-    segmented: SegmentReply | None = None
     options: list[Grasp] = field(default_factory=list)
-    """Every detected grasp in the detector's order (``initial`` is the first)."""
+    """Every detected grasp in the detector's order."""
+    segmented: SegmentReply | None = None
+
+    @property
+    def initial(self) -> Grasp | None:
+        """The detector's best grasp, if it found any."""
+        return self.options[0] if self.options else None
 
 
 #: The services a task needs; the death of any of them ends the running task at once. The
@@ -174,7 +178,7 @@ class Workflow:
     @staticmethod
     def _failure_of(task: Task) -> HitlError | None:
         """What ended ``task``, if anything did; a lost service's report follows its arm stop
-        within ``remote.LOST_TOGETHER_S``, and is waited for."""
+        within ``watch.LOST_TOGETHER_S``, and is waited for."""
         if task.losing:
             task.failed.wait(1.0)
         return task.failure
@@ -335,7 +339,7 @@ class Workflow:
             shown["message"] = f"{len(detected.grasps)} grasp(s) from {detected.candidates} candidates"
         if detected.grasps:
             self._prepare(task, burst[0], pixel)
-            return FirstLook(detected.grasps[0], options=list(detected.grasps))
+            return FirstLook(options=list(detected.grasps))
         with self._stage(task, Stage.SEGMENT) as shown:
             seg: SegmentReply = self._call(task, keys.VISION_SEGMENT, SegmentRequest(pixel_uv=pixel, frames=ids(burst)),
                                            self.timeouts.segment_s)
@@ -343,7 +347,7 @@ class Workflow:
             shown.update(mask=seg.mask, message=f"{seg.name}: votes {seg.votes}")
         if seg.found:
             self._prepare(task, burst[0], pixel)
-        return FirstLook(None, seg)
+        return FirstLook(segmented=seg)
 
     def _prepare(self, task: Task, frame0: RGBDFrame, pixel) -> None:
         """View 0 alone through ``vision/scene``: the vision service keeps its processed cloud, and
@@ -382,7 +386,7 @@ class Workflow:
                                     T_base_cam=seen_in.T_base_cam)
         return self._refine_confirm_execute(task, frame0, pixel, [
             RefineRequest(grasp=grasp, object=scene.object, scene=scene.scene, silhouette=silhouette)
-            for grasp in (seen.options or [seen.initial])])
+            for grasp in (seen.options or [None])])
 
     def _locate(self, task: Task, burst: list[RGBDFrame]) -> LocateReply:
         name, pixel = task.request.object_name, task.request.pixel_uv
