@@ -295,8 +295,9 @@ class ModelFreeSegmenter(Segmenter):
         lab = weighted_lab(frame.color_rgb, cfg.lightness_weight)
         gradient = colour_gradient(lab, cfg.colour_smooth_sigma_px)
         geometric = geo.jump | geo.concave
-        cut = cv2.dilate((geometric | (gradient > cfg.colour_edge_de)).astype(np.uint8),
-                         np.ones((3, 3), np.uint8)).astype(bool)
+        band = np.ones((3, 3), np.uint8)
+        colour_cut = cv2.dilate((geo.jump | (gradient > cfg.colour_edge_de)).astype(np.uint8), band).astype(bool)
+        cut = colour_cut | cv2.dilate(geo.concave.astype(np.uint8), band).astype(bool)   # = dilate(geometric | colour)
 
         # Area per pixel at its depth (holes take the median depth): sizes in m^2 whatever the distance.
         z = np.where(geo.valid, geo.depth_m, np.median(geo.depth_m[geo.valid]) if geo.valid.any() else 1.0)
@@ -312,8 +313,6 @@ class ModelFreeSegmenter(Segmenter):
             _, raised = cv2.connectedComponents(geo.above.astype(np.uint8), connectivity=8)
             seeded = np.unique(raised[seeds > _SEED_BACKGROUND])
             unseeded = geo.above & ~np.isin(raised, seeded[seeded > 0])
-            colour_cut = cv2.dilate((geo.jump | (gradient > cfg.colour_edge_de)).astype(np.uint8),
-                                    np.ones((3, 3), np.uint8)).astype(bool)
             flat = (de > cfg.flat_object_de) & (((geo.support | ~geo.valid) & ~cut) | (unseeded & ~colour_cut))
             flat = cv2.morphologyEx(flat.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
             first = max(int(seeds.max()), _SEED_BACKGROUND) + 1
