@@ -17,7 +17,13 @@ request (the arm state before and after each refusal, and ``moving`` in between)
 that move the arm are allowed (a valid ``motion/view`` moves it): the arm is stopped and settled
 before the next input, and they are counted. Results in ``bench/results/fuzz.json``.
 
-    python -m bench.fuzz [--quick] [--n N] [--keys motion/execute,vision/scene] [--seed 0]
+Every input follows from the seed (hypothesis derandomized, the mutations from one seeded
+``random.Random``), so a run cut short (the counts are written every ``PROGRESS_EVERY`` inputs)
+goes on with ``--resume``: the inputs already sent are made again and skipped, and the result is
+that of one uninterrupted run. A burst capture of 30 frames takes seconds, so 10,000 of them take
+hours: more than one sitting.
+
+    python -m bench.fuzz [--quick] [--n N] [--keys motion/execute,vision/scene] [--seed 0] [--resume]
 """
 from __future__ import annotations
 
@@ -65,6 +71,9 @@ TIMEOUT_S = {"orchestrator/task": 60.0, "vision/segment": 30.0, "vision/locate":
 DEFAULT_TIMEOUT_S = 15.0
 #: Travel of the gripper (m) that counts as arm motion.
 MOTION_EPS_M = 1e-3
+#: [choice] A long key's counts are written every this many inputs, so that a run cut short (a
+#: session's end) leaves what it did, and ``--resume`` goes on from there.
+PROGRESS_EVERY = 250
 
 
 # -- strategies from the exported JSON Schemas ------------------------------------------------------
@@ -166,13 +175,13 @@ def mutate(payload: bytes, rng: random.Random) -> bytes:
         return bytes(b[:rng.randrange(len(b) + 1)])
     if kind == 2:                                           # insertion
         i = rng.randrange(len(b) + 1)
-        return bytes(b[:i] + os.urandom(rng.randint(1, 32)) + b[i:])
+        return bytes(b[:i] + rng.randbytes(rng.randint(1, 32)) + b[i:])
     if kind == 3:                                           # random bytes
-        return os.urandom(rng.randint(0, 256))
+        return rng.randbytes(rng.randint(0, 256))
     try:
         env = msgpack.unpackb(payload, raw=False)
     except Exception:
-        return os.urandom(16)
+        return rng.randbytes(16)
     if kind == 4:                                           # a duplicated key
         p = msgpack.Packer(use_bin_type=True)
         pairs = list(env.items()) + [("schema", "hitl.Other")]
@@ -281,36 +290,64 @@ def send(session: zenoh.Session, key: str, payload: bytes, timeout_s: float) -> 
         return "untyped_error", raw[:300].decode("utf-8", "replace"), len(raw)
 
 
-def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, seed: int, alive) -> dict:
+def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, seed: int, alive,
+             prior: dict | None = None, progress=None) -> dict:
+    """N inputs to one key. ``prior``: this key's entry of an interrupted run (``--resume``): its
+    inputs are generated again, in the same order, but not sent, and its counts carried on, so the
+    result is that of one run. ``progress(entry)`` is called every ``PROGRESS_EVERY`` inputs."""
     name = f"{spec.service}/{spec.name}"
     key = spec.key(keys.DEFAULT_ROBOT)
     timeout_s = TIMEOUT_S.get(name, DEFAULT_TIMEOUT_S)
     rng = random.Random(seed)
-    outcomes: Counter[str] = Counter()
-    problems: list[dict] = []
+    prior = prior or {}
+    done_before = prior.get("inputs", 0)
+    outcomes: Counter[str] = Counter(prior.get("outcomes", {}))
+    problems: list[dict] = list(prior.get("problems", []))
+    n_problems = [prior.get("n_problems", 0)]
+    n_arm_motion = [prior.get("n_arm_motion", 0)]
     seeds: list[bytes] = [codec.encode(spec.request.model_validate({}))] if _defaults_ok(spec) else []
-    started = time.monotonic()
-    largest_error = [0]
-    moved_then_failed: list[dict] = []
+    started = time.monotonic() - prior.get("seconds", 0.0)
+    largest_error = [prior.get("largest_error_reply_bytes", 0)]
+    moved_then_failed: list[dict] = list(prior.get("moved_then_failed", []))
+    n_moved_then_failed = [prior.get("n_moved_then_failed", 0)]
+    generated, schema_driven = [0], [prior.get("schema_driven", 0)]
+
+    def entry() -> dict:
+        return {"key": name, "inputs": max(generated[0], done_before), "schema_driven": max(schema_driven[0], min(n // 2, generated[0])),
+                "outcomes": dict(outcomes), "problems": problems[:20], "n_problems": n_problems[0],
+                "n_arm_motion": n_arm_motion[0], "moved_then_failed": moved_then_failed[:10],
+                "n_moved_then_failed": n_moved_then_failed[0], "largest_error_reply_bytes": largest_error[0],
+                "seconds": round(time.monotonic() - started, 1)}
+
+    def problem(p: dict) -> None:
+        problems.append(p)
+        n_problems[0] += 1
+        n_arm_motion[0] += p["kind"] == "arm_motion"
 
     def one(payload: bytes, how: str) -> None:
+        generated[0] += 1
+        if generated[0] <= done_before:          # sent by the interrupted run
+            return
         arm.mark()
         outcome, message, size = send(session, key, payload, timeout_s)
         outcomes[outcome] += 1
         if outcome != "ok":
             largest_error[0] = max(largest_error[0], size)
         if outcome in REFUSALS and arm.moved:
-            problems.append({"kind": "arm_motion", "how": how, "outcome": outcome, "message": message,
-                             "payload_head": payload[:80].hex()})
+            problem({"kind": "arm_motion", "how": how, "outcome": outcome, "message": message,
+                     "payload_head": payload[:80].hex()})
         elif outcome != "ok" and arm.moved:   # accepted, moved, then failed (e.g. the arm's state went quiet)
             moved_then_failed.append({"outcome": outcome, "message": message})
+            n_moved_then_failed[0] += 1
         if outcome in ("internal", "hang", "no_reply", "untyped_error"):
-            problems.append({"kind": outcome, "how": how, "message": message, "payload_head": payload[:200].hex(),
-                             "bytes": len(payload)})
+            problem({"kind": outcome, "how": how, "message": message, "payload_head": payload[:200].hex(),
+                     "bytes": len(payload)})
         if name in MOVING and (outcome == "ok" or arm.moved):
             arm.settle(session)
         if outcome == "no_reply" and not alive():
-            problems.append({"kind": "service_died", "how": how})
+            problem({"kind": "service_died", "how": how})
+        if progress is not None and generated[0] % PROGRESS_EVERY == 0:
+            progress(entry())
 
     n_schema = n // 2
 
@@ -324,15 +361,11 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
         one(payload, "schema")
 
     from_schema()
-    tried = sum(outcomes.values())
-    while tried < n:
-        base = rng.choice(seeds) if seeds else os.urandom(32)
+    schema_driven[0] = generated[0]
+    while generated[0] < n:
+        base = rng.choice(seeds) if seeds else rng.randbytes(32)
         one(mutate(base, rng), "mutation")
-        tried += 1
-    return {"key": name, "inputs": tried, "schema_driven": min(n_schema, tried), "outcomes": dict(outcomes),
-            "problems": problems[:20], "n_problems": len(problems),
-            "n_arm_motion": sum(p["kind"] == "arm_motion" for p in problems),
-            "moved_then_failed": moved_then_failed[:10], "n_moved_then_failed": len(moved_then_failed), "largest_error_reply_bytes": largest_error[0], "seconds": round(time.monotonic() - started, 1)}
+    return entry()
 
 
 def _defaults_ok(spec: QuerySpec) -> bool:
@@ -350,11 +383,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keys", default="", help="comma-separated service/name keys (default: every query key)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=RESULTS_DIR / "fuzz.json")
+    parser.add_argument("--resume", action="store_true",
+                        help="go on with the run that --out holds (same --n, --keys and --seed): its finished keys "
+                             "are kept and a key cut short goes on from where it stopped")
     args = parser.parse_args(argv)
     n = args.n or (200 if args.quick else 10_000)
     specs = [s for s in keys.QUERIES if not args.keys or f"{s.service}/{s.name}" in args.keys.split(",")]
+    before = resumed(args, n) if args.resume else {}
     processes = demo_processes()
-    started = time.monotonic()
+    started = time.monotonic() - before.get("seconds", 0.0)
+    earlier = {r["key"]: r for r in before.get("per_key", [])}
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(1))   # so the services it started are stopped too
     with open_router(listen=["tcp/127.0.0.1:0"]) as router:
         endpoint = locators(router)[0]
@@ -372,7 +410,12 @@ def main(argv: list[str] | None = None) -> int:
                 alive = lambda: not (services - watch.alive()) and all(p.poll() is None for p in procs.values())  # noqa: E731
                 results = []
                 for i, spec in enumerate(specs):
-                    result = fuzz_key(session, arm, spec, n, args.seed + i, alive)
+                    prior = earlier.get(f"{spec.service}/{spec.name}")
+                    if prior is not None and prior["inputs"] >= n:
+                        results.append(prior)
+                        continue
+                    result = fuzz_key(session, arm, spec, n, args.seed + i, alive, prior,
+                                      lambda entry: write(args, n, results + [entry], started, None, partial=True))
                     result["services_alive_after"] = alive()
                     results.append(result)
                     print(f"{result['key']:<22} {result['inputs']:>6} inputs {result['seconds']:>7.1f} s  "
@@ -390,6 +433,18 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if ok else 1
 
 
+def resumed(args: argparse.Namespace, n: int) -> dict:
+    """The interrupted run in ``--out``, checked to be the one these arguments make."""
+    if not args.out.exists():
+        return {}
+    doc = json.loads(args.out.read_text())
+    if (doc.get("inputs_per_key"), doc.get("seed"), doc.get("key_filter", "")) != (n, args.seed, args.keys):
+        raise SystemExit(f"--resume: {args.out} holds a run of {doc.get('inputs_per_key')} inputs per key, seed "
+                         f"{doc.get('seed')}, keys {doc.get('key_filter', '')!r}; these arguments make {n}, {args.seed}, "
+                         f"{args.keys!r}")
+    return doc
+
+
 def write(args: argparse.Namespace, n: int, results: list[dict], started: float, still: bool | None,
           partial: bool = False) -> dict:
     totals: Counter[str] = Counter()
@@ -400,7 +455,9 @@ def write(args: argparse.Namespace, n: int, results: list[dict], started: float,
            "crashes": sum(r["outcomes"].get(k, 0) for r in results for k in ("internal", "no_reply", "untyped_error")),
            "hangs": sum(r["outcomes"].get("hang", 0) for r in results),
            "arm_motion_on_refusal": sum(r["n_arm_motion"] for r in results), "services_alive": still, "outcomes": dict(totals),
-           "command": "python -m bench.fuzz" + (" --quick" if args.quick else "") + (f" --n {args.n}" if args.n else ""),
+           "command": "python -m bench.fuzz" + (" --quick" if args.quick else "") + (f" --n {args.n}" if args.n else "")
+                      + (f" --keys {args.keys}" if args.keys else "") + (f" --seed {args.seed}" if args.seed else ""),
+           "key_filter": args.keys,
            "partial": partial, "per_key": results}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=2) + "\n")
