@@ -226,35 +226,13 @@ def set_link(up: bool) -> float:
     return time.monotonic()
 
 
-class Events:
-    """The orchestrator's events as they arrive here, each with its arrival time."""
-
-    def __init__(self, session) -> None:
-        from schemas import codec, keys
-        from schemas.orchestrator import WorkflowEvent
-
-        self.seen: list[tuple[float, WorkflowEvent]] = []
-        self._arrived = threading.Condition()
-        self._decode = lambda sample: codec.decode(sample.payload.to_bytes(), WorkflowEvent)
-        self._sub = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key(ROBOT), self._on)
-
-    def _on(self, sample) -> None:
-        event = self._decode(sample)
-        with self._arrived:
-            self.seen.append((time.monotonic(), event))
-            self._arrived.notify_all()
-
-    def wait(self, stage: str, status: str, since: float, timeout_s: float) -> bool:
-        with self._arrived:
-            return self._arrived.wait_for(lambda: self.first(stage, status, since) is not None, timeout_s)
-
-    def first(self, stage: str | None, status: str, since: float):
-        """The first (arrival time, event) after ``since`` of that status (and stage), or None."""
-        return next(((at, e) for at, e in self.seen if at > since and e.status == status and
-                     stage in (None, e.stage)), None)
-
-    def close(self) -> None:
-        self._sub.undeclare()
+def execution_begins(events, since: int, timeout_s: float) -> bool:
+    """Whether the grasp's execution starts, in an event from index ``since`` on, within the time."""
+    try:
+        events.wait_for(lambda e: (e.stage, e.status) == ("execute", "started"), timeout_s, since)
+        return True
+    except TimeoutError:
+        return False
 
 
 def timed_pick(session, pixel) -> dict:
@@ -284,7 +262,7 @@ def services_back(session, timeout_s: float) -> bool:
     return False
 
 
-def cut_mid_pick(session, events: Events, during: str) -> dict:
+def cut_mid_pick(session, events, during: str) -> dict:
     """A pick; the link cut as the ``during`` stage begins (the scan: the arm's first move); when
     the task has answered and the arm is still, the link restored; the services back; the next pick."""
     from bench.faults import Arm, click, retry
@@ -295,10 +273,10 @@ def cut_mid_pick(session, events: Events, during: str) -> dict:
     lost: dict[str, float] = {}
     watch = ServiceWatch(session, ROBOT, None, lambda name: lost.setdefault(name, time.monotonic()))
     outcome: dict = {}
-    started = time.monotonic()
+    since, started = len(events.items), time.monotonic()
     worker = threading.Thread(target=lambda: outcome.update(timed_pick(session, pixel)), daemon=True)
     worker.start()
-    began = arm.wait_moving(started, 60) if during == "scan" else events.wait("execute", "started", started, 300)
+    began = arm.wait_moving(started, 60) if during == "scan" else execution_begins(events, since, 300)
     if not began:
         worker.join(300)
         arm.close()
@@ -311,7 +289,7 @@ def cut_mid_pick(session, events: Events, during: str) -> dict:
     finally:
         restored = set_link(True)
     arm.close()
-    failed = events.first(None, "failed", cut)
+    failed = events.first(lambda e: e.status == "failed", cut)
     result = {"cut_during": during, "report": outcome.get("message"), "completed": outcome.get("completed"),
               "success": outcome.get("success"), "path": outcome.get("path"),
               "reported_s": round(outcome["ended"] - cut, 3) if "ended" in outcome else None,
@@ -334,10 +312,12 @@ def linkcut_main(args: argparse.Namespace) -> int:
 
     from bench.faults import click, retry
     from services.common.config import client_of
+    from schemas import keys
     from services.common.security import Credentials
+    from services.common.topic import TopicLog
 
     session = zenoh.open(client_of(args.endpoint, Credentials(Path(args.pki), "operator")))
-    events = Events(session)
+    events = TopicLog(session, keys.ORCHESTRATOR_EVENTS, ROBOT)
     try:
         pick = timed_pick(session, retry(lambda: click(session)))
         pick.pop("ended")

@@ -7,19 +7,18 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
-import time
 
 import cv2
 import numpy as np
 import pytest
 from playwright.sync_api import expect
 
-from schemas import codec, keys
+from schemas import keys
 from schemas.driver import ArmState
 from schemas.orchestrator import WorkflowEvent
 from schemas.sim import GroundTruth, GroundTruthRequest
 from services.common.client import call
+from services.common.topic import TopicLog
 from services.core.gripper import BOX_EDGES
 from services.orchestrator.demo import simulated_click
 from tests.console.conftest import KNOWN_OBJECT, ROBOT
@@ -30,51 +29,16 @@ pytestmark = pytest.mark.timeout(600)
 PICK_TIMEOUT_MS = 240_000
 
 
-class Recorder:
-    """Every sample of one topic, decoded, with a condition to wait on."""
-
-    def __init__(self, session, spec) -> None:
-        self.items: list = []
-        self.changed = threading.Condition()
-        self.spec = spec
-        self.subscriber = session.declare_subscriber(spec.key(ROBOT), self._on)
-
-    def _on(self, sample) -> None:
-        item = codec.decode(sample.payload.to_bytes(), self.spec.message)
-        with self.changed:
-            self.items.append(item)
-            self.changed.notify_all()
-
-    def wait_for(self, test, timeout_s: float, since: int = 0):
-        deadline = time.monotonic() + timeout_s
-        with self.changed:
-            while True:
-                found = next((i for i in self.items[since:] if test(i)), None)
-                if found is not None:
-                    return found
-                left = deadline - time.monotonic()
-                assert left > 0, f"no matching {self.spec.name} sample within {timeout_s} s"
-                self.changed.wait(left)
-
-    def wait_count(self, count: int, timeout_s: float) -> None:
-        with self.changed:
-            assert self.changed.wait_for(lambda: len(self.items) >= count, timeout_s), \
-                f"fewer than {count} {self.spec.name} samples within {timeout_s} s"
-
-    def close(self) -> None:
-        self.subscriber.undeclare()
-
-
 @pytest.fixture(scope="module")
 def events(system):
-    recorder = Recorder(system["session"], keys.ORCHESTRATOR_EVENTS)
+    recorder = TopicLog(system["session"], keys.ORCHESTRATOR_EVENTS, ROBOT)
     yield recorder
     recorder.close()
 
 
 @pytest.fixture(scope="module")
 def arm(system):
-    recorder = Recorder(system["session"], keys.ARM_STATE)
+    recorder = TopicLog(system["session"], keys.ARM_STATE, ROBOT)
     yield recorder
     recorder.close()
 
@@ -199,7 +163,7 @@ def test_a_veto_switches_to_assisted_control_and_stop_stops_the_arm(page, system
     expect(page.locator(".channel button[data-channel='2'][data-value='1']")).to_contain_text("pre-grasp")
 
     # Holding c3 + (the key E) moves the arm towards the pre-grasp; STOP brakes it at once.
-    teleop = Recorder(session, keys.MOTION_TELEOP)
+    teleop = TopicLog(session, keys.MOTION_TELEOP, ROBOT)
     try:
         page.locator("body").focus()
         page.keyboard.down("e")

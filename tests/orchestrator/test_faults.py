@@ -20,10 +20,10 @@ from schemas.orchestrator import TaskReply, TaskRequest
 from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
+from services.common.topic import TopicLog
 from services.orchestrator.pick import call_while_alive
 from tests.conftest import REPO, wait_for_token
 from tests.orchestrator.test_workflow import object_db, scene_and_click  # noqa: F401 (a fixture)
-from tests.sim.test_sim_service import StateLog
 
 import services.refine.wiring as refine_wiring
 import services.vision.wiring as vision_wiring
@@ -64,7 +64,7 @@ def task(sim, pixel) -> TaskReply:
 def test_kill_9_of_the_orchestrator_mid_pick_is_reported_as_its_death_and_the_arm_stops(sim, sim_endpoint, system):
     pixel = scene_and_click(sim, ["box_small"], seed=7)
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)  # so the scan has far to go
-    arm = StateLog(sim)
+    arm = TopicLog(sim, keys.ARM_STATE, "demo")
     outcome: dict = {}
 
     def run() -> None:

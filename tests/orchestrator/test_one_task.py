@@ -16,9 +16,9 @@ from schemas.orchestrator import TaskReply, TaskRequest, WorkflowEvent
 from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
+from services.common.topic import TopicLog
 from services.motion.wiring import MotionConfig
 from services.orchestrator.wiring import OrchestratorConfig
-from tests.sim.test_sim_service import StateLog
 
 import services.motion.wiring as motion_wiring
 import services.orchestrator.wiring as orchestrator_wiring
@@ -52,16 +52,15 @@ def travel_m(states: list[ArmState]) -> float:
 def test_a_pixel_outside_the_image_is_refused_before_the_scan(sim, services):
     """Issue 14: the task once scanned first (the arm moved) and answered an ok reply saying bad_request."""
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         log.wait_until(lambda s: True, 5)
         for pixel in ((5000.0, 10.0), (-1.0, 100.0), (100.0, 480.0)):
             with pytest.raises(RemoteError) as err:
                 call(sim, TASK, TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 60)
             assert err.value.code == ErrorCode.BAD_REQUEST and "outside the 640x480 image" in err.value.message
-        n = len(log.states)
-        log.wait_until(lambda s: len(log.states) > n + 5, 5)
-        states = list(log.states)
+        log.wait_count(len(log.items) + 6, 5)
+        states = list(log.items)
     finally:
         log.close()
     assert travel_m(states) < 1e-3 and not any(s.moving for s in states)
@@ -90,7 +89,7 @@ def test_20_simultaneous_tasks_one_runs_19_busy_at_once_and_nothing_runs_after_i
         with lock:
             outcomes.append((what, time.monotonic() - t0))
 
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     threads = [threading.Thread(target=one) for _ in range(20)]
     try:
         for t in threads:
@@ -111,9 +110,8 @@ def test_20_simultaneous_tasks_one_runs_19_busy_at_once_and_nothing_runs_after_i
         assert stopped_at - deadline < 1.5, f"the arm moved on {stopped_at - deadline:.2f} s after the caller left"
         assert any("caller stopped waiting" in e.message for _, e in events if e.status == "failed"), events
         # ... and nothing runs afterwards: a second of states (100 at 100 Hz) shows no motion.
-        n = len(log.states)
-        log.wait_until(lambda s: len(log.states) > n + 100, 10)
-        after = [s for s, t in zip(log.states, log.arrivals) if t >= stopped_at]
+        log.wait_count(len(log.items) + 101, 10)
+        after = [s for s, t in zip(log.items, log.arrived_s) if t >= stopped_at]
         assert travel_m([still] + after) < 2e-3 and not any(s.moving for s in after)
         # The orchestrator is free again: the next task is served (here refused for its pixel), not busy.
         with pytest.raises(RemoteError) as err:
@@ -140,7 +138,7 @@ def test_a_cancel_stops_the_task_and_the_arm(sim, services):
         except RemoteError as exc:
             outcome["error"] = exc
 
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     worker = threading.Thread(target=task)
     try:
         worker.start()

@@ -11,15 +11,16 @@ import time
 import numpy as np
 import pytest
 
-from schemas import codec, keys
+from schemas import keys
 from schemas.driver import ArmState
 from schemas.errors import ErrorCode, RemoteError
 from schemas.motion import MotionStopReply, MotionStopRequest, ViewRequest
-from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest, WorkflowEvent
+from schemas.orchestrator import ConfirmReply, ConfirmRequest, TaskReply, TaskRequest
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
+from services.common.topic import TopicLog
 from services.motion.wiring import MotionConfig
 from services.orchestrator.demo import DEMO_OBJECTS
 from services.sim.known_objects import fill_database
@@ -28,7 +29,6 @@ from services.sim.world import scene_specs
 from services.vision.known import ObjectDatabase, model_from_mesh
 from services.vision.known.grasps import axis_grasps
 from tests.conftest import REPO, wait_for_token
-from tests.sim.test_sim_service import StateLog
 
 import services.motion.wiring as motion_wiring
 import services.orchestrator.wiring as orchestrator_wiring
@@ -105,22 +105,10 @@ def object_z(sim) -> float:
     return call(sim, keys.SIM_GROUND_TRUTH.key("demo"), GroundTruthRequest(), GroundTruth, 10).objects[0].T_base_obj.position_m[2]
 
 
-class Events:
-    def __init__(self, session):
-        self.items: list[tuple[float, WorkflowEvent]] = []
-        self._sub = session.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key("demo"), self._on)
-
-    def _on(self, sample):
-        self.items.append((time.monotonic(), codec.decode(sample.payload.to_bytes(), WorkflowEvent)))
-
-    def close(self):
-        self._sub.undeclare()
-
-
 def test_path_a_picks_a_box(sim, detect):
     pixel = scene_and_click(sim, ["box_small", "mug"], seed=4)
     z0 = object_z(sim)
-    events = Events(sim)
+    events = TopicLog(sim, keys.ORCHESTRATOR_EVENTS, "demo")
     try:
         reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(pixel_uv=pixel, auto_confirm=True), TaskReply, 300)
     finally:
@@ -128,7 +116,7 @@ def test_path_a_picks_a_box(sim, detect):
     assert reply.path == "a" and reply.success, reply.message
     assert [s.stage for s in reply.stages] == ["scan", "detect", "prepare", "fuse", "refine", "confirm", "execute"]
     assert object_z(sim) - z0 > 0.05
-    refined = [e for _, e in events.items if e.stage == "refine" and e.status == "done"]
+    refined = [e for e in events.items if e.stage == "refine" and e.status == "done"]
     assert refined and refined[0].refined is not None and len(refined[0].boxes_refined) == 4
 
 
@@ -144,17 +132,12 @@ def test_path_b1_picks_a_phone_lying_flat(sim, detect):
 
 def test_a_veto_switches_to_assisted_control(sim, detect):
     pixel = scene_and_click(sim, ["box_small"], seed=6)
-    events = Events(sim)
+    events = TopicLog(sim, keys.ORCHESTRATOR_EVENTS, "demo")
 
     def veto_when_asked():
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            asked = [e for _, e in events.items if e.status == "awaiting_confirm"]
-            if asked:
-                call(sim, keys.ORCHESTRATOR_CONFIRM.key("demo"), ConfirmRequest(task_id=asked[0].task_id, accept=False),
-                     ConfirmReply, 5)
-                return
-            time.sleep(0.05)
+        asked = events.wait_for(lambda e: e.status == "awaiting_confirm", 120)
+        call(sim, keys.ORCHESTRATOR_CONFIRM.key("demo"), ConfirmRequest(task_id=asked.task_id, accept=False),
+             ConfirmReply, 5)
 
     vetoer = threading.Thread(target=veto_when_asked)
     vetoer.start()
@@ -170,7 +153,7 @@ def test_a_veto_switches_to_assisted_control(sim, detect):
 def test_known_path_picks_a_named_object_with_its_stored_grasp(sim, detect):
     scene_and_click(sim, KNOWN_SCENE, seed=KNOWN_SEED)
     z0 = object_z(sim)
-    events = Events(sim)
+    events = TopicLog(sim, keys.ORCHESTRATOR_EVENTS, "demo")
     try:
         reply = call(sim, keys.ORCHESTRATOR_TASK.key("demo"), TaskRequest(object_name="box_long", auto_confirm=True),
                      TaskReply, 300)
@@ -179,7 +162,7 @@ def test_known_path_picks_a_named_object_with_its_stored_grasp(sim, detect):
     assert reply.path == "known" and reply.success, reply.message
     assert [s.stage for s in reply.stages] == ["scan", "locate", "prepare", "fuse", "refine", "confirm", "execute"]
     assert object_z(sim) - z0 > 0.05
-    located = [e for _, e in events.items if e.stage == "locate" and e.status == "done"]
+    located = [e for e in events.items if e.stage == "locate" and e.status == "done"]
     assert located and located[0].model is not None and located[0].mask is not None and "accepted" in located[0].message
 
 
@@ -200,8 +183,8 @@ def test_a_named_object_that_is_not_where_the_user_points_is_grasped_as_unknown(
 def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(sim, detect):
     pixel = scene_and_click(sim, ["box_small"], seed=7)
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=1), ArmState, 60)  # so the scan has far to go
-    events = Events(sim)
-    arm = StateLog(sim)
+    events = TopicLog(sim, keys.ORCHESTRATOR_EVENTS, "demo")
+    arm = TopicLog(sim, keys.ARM_STATE, "demo")
     outcome = {}
     def task():
         try:
@@ -216,13 +199,9 @@ def test_killing_detect_mid_pick_is_reported_within_a_second_and_the_arm_stops(s
         arm.wait_until(lambda s: s.moving, 20)  # the scan is under way
         killed_at = time.monotonic()
         os.kill(detect.pid, signal.SIGKILL)
-        deadline = killed_at + 5
-        failed = []
-        while not failed and time.monotonic() < deadline:
-            failed = [(t, e) for t, e in events.items if e.status == "failed" and "detect" in e.message]
-            time.sleep(0.01)
-        assert failed, "no failure event"
-        assert failed[0][0] - killed_at < 1.0
+        events.wait_for(lambda e: e.status == "failed" and "detect" in e.message, 5)
+        failed_at, _ = events.first(lambda e: e.status == "failed" and "detect" in e.message)
+        assert failed_at - killed_at < 1.0
         stopped = arm.wait_until(lambda s: not s.moving, 3)
         assert stopped.mode == "idle"
         worker.join(30)

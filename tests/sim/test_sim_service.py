@@ -5,8 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
 
 import msgpack
 import numpy as np
@@ -20,6 +18,7 @@ from schemas.geometry import Pose
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.common.config import client_of
+from services.common.topic import TopicLog
 from services.core.frames import RGBD
 from services.sim.camera import D435_COLOR_640x480
 from tests.conftest import REPO, wait_for_token
@@ -31,33 +30,6 @@ def command(session, cmd) -> ArmState:
     return call(session, keys.ARM_COMMAND.key("demo"), ArmCommand(command=cmd), ArmCommandReply, 10).state
 
 
-class StateLog:
-    """Every arm state published, as it arrives."""
-
-    def __init__(self, session):
-        self.states: list[ArmState] = []
-        self.arrivals: list[float] = []
-        self._event = threading.Event()
-        self._sub = session.declare_subscriber(keys.ARM_STATE.key("demo"), self._on)
-
-    def _on(self, sample):
-        self.states.append(codec.decode(sample.payload.to_bytes(), ArmState))
-        self.arrivals.append(time.monotonic())
-        self._event.set()
-
-    def wait_until(self, predicate, timeout_s: float) -> ArmState:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if self.states and predicate(self.states[-1]):
-                return self.states[-1]
-            self._event.wait(0.05)
-            self._event.clear()
-        raise AssertionError(f"no matching arm state within {timeout_s} s; last: {self.states[-1] if self.states else None}")
-
-    def close(self):
-        self._sub.undeclare()
-
-
 def position(state: ArmState) -> np.ndarray:
     return np.array(state.T_base_gripper.position_m)
 
@@ -67,12 +39,12 @@ def pose(x, y, z) -> Pose:
 
 
 def test_arm_state_streams_at_100_hz_in_sim_time(sim):
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
-        log.wait_until(lambda s: len(log.states) >= 60, 20)
+        log.wait_count(60, 20)
     finally:
         log.close()
-    stamps = np.array([s.stamp_s for s in log.states])
+    stamps = np.array([s.stamp_s for s in log.items])
     # One state per 10 ms of simulated time; on a busy machine the loop may run late and step
     # more at once (a state only goes out when the clock has advanced): at least half the rate.
     assert np.all(np.diff(stamps) > 0)
@@ -92,7 +64,7 @@ def test_capture_returns_a_burst(sim):
 
 
 def test_move_to_reaches_the_pose(sim):
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         command(sim, MoveTo(pose=pose(0.45, 0.05, 0.30), speed_mps=0.3))
         reached = log.wait_until(lambda s: np.linalg.norm(position(s) - [0.45, 0.05, 0.30]) < 0.003 and not s.moving, 20)
@@ -117,22 +89,22 @@ def test_move_to_reaches_the_pose(sim):
 ])
 def test_bad_commands_are_refused_and_nothing_moves(sim, bad, code):
     command(sim, Stop())
-    before = StateLog(sim)
+    before = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         start = before.wait_until(lambda s: not s.moving, 10)
         payload = msgpack.packb({"schema": "hitl.ArmCommand", "version": 1, "body": {"command": bad}}, use_bin_type=True)
         reply = list(sim.get(keys.ARM_COMMAND.key("demo"), payload=payload, timeout=10))[0]
         assert reply.err is not None
         assert RemoteError(codec.decode(reply.err.payload.to_bytes(), ErrorReply)).code == code
-        time.sleep(0.3)
-        after = before.states[-1]
+        before.wait_count(len(before.items) + 30, 5)    # 0.3 s of the 100 Hz stream after the refusal
+        after = before.items[-1]
         assert not after.moving and np.linalg.norm(position(after) - position(start)) < 1e-3
     finally:
         before.close()
 
 
 def test_velocity_stops_when_its_deadman_runs_out(sim):
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         command(sim, MoveTo(pose=pose(0.5, 0.0, 0.30), speed_mps=0.3))
         log.wait_until(lambda s: not s.moving, 20)
@@ -148,7 +120,7 @@ def test_velocity_stops_when_its_deadman_runs_out(sim):
 def test_arm_stops_when_its_commander_dies(sim, sim_endpoint):
     proc = subprocess.Popen([sys.executable, "-m", "services.motion", "-e", sim_endpoint], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         wait_for_token(sim, keys.alive_key("demo", "motion"), present=True, timeout_s=30)
         command(sim, MoveTo(pose=pose(0.5, 0.0, 0.25), speed_mps=0.3))
