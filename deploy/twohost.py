@@ -252,11 +252,12 @@ def timed_pick(session, pixel) -> dict:
 
 def services_back(session, timeout_s: float) -> bool:
     """Poll until the operator sees every service healthy (as the positive control does)."""
+    from schemas import keys
     from services.orchestrator.live import live_services
 
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if sum(r.get("status") == "ok" for r in live_services(session, ROBOT)) == 8:
+        if {r["service"] for r in live_services(session, ROBOT) if r.get("status") == "ok"} >= set(keys.SERVICES):
             return True
         time.sleep(0.5)
     return False
@@ -358,19 +359,25 @@ def watch_motion_death(pki: Path, wc_env: dict, attacker: subprocess.Popen) -> d
         "from services.common.security import Credentials\nfrom pathlib import Path\n"
         f"s=zenoh.open(client_of('tls/127.0.0.1:{WC_PORT}', Credentials(Path('{pki}'),'operator')))\n"
         "def cb(x):\n"
+        "    if x.kind==zenoh.SampleKind.PUT: print('present',flush=True)\n"
         "    if x.kind==zenoh.SampleKind.DELETE: print('gone',time.monotonic(),flush=True)\n"
         f"sub=s.liveliness().declare_subscriber(keys.alive_key('{ROBOT}','motion'),cb,history=True)\n"
-        "print('ready',flush=True)\nsys.stdin.readline()\nsub.undeclare()\ns.close()\n")
+        "sys.stdin.readline()\nsub.undeclare()\ns.close()\n")
     witness = subprocess.Popen(in_ns(WC, sys.executable, "-c", code), env={**os.environ, "PYTHONPATH": str(REPO)},
                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-    assert witness.stdout.readline().strip() == "ready"
+    # Killed only once the witness has seen motion's token: a subscription still being set up
+    # when the token goes would miss its end, and the check would fail for the harness's sake.
+    assert witness.stdout.readline().strip() == "present"
     killed_at = time.monotonic()
     os.kill(pid, 9)
     result = {"attack": "duplicate motion token, then kill -9 of motion", "from": X}
     line = [None]
 
     def read():
-        line[0] = witness.stdout.readline()
+        for text in witness.stdout:                  # 'present' again, should the rogue's token show
+            if text.startswith("gone"):
+                line[0] = text
+                break
         gone.set()
 
     threading.Thread(target=read, daemon=True).start()
@@ -390,6 +397,8 @@ def watch_motion_death(pki: Path, wc_env: dict, attacker: subprocess.Popen) -> d
 
 
 def positive_control(pki: Path, ns: str, endpoint: str) -> dict:
+    from schemas import keys
+
     out = subprocess.run(in_ns(ns, sys.executable, "-m", "services.orchestrator.cli", "services", "--json",
                                "-e", endpoint, "--tls", str(pki)),
                          env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True, timeout=60)
@@ -399,7 +408,7 @@ def positive_control(pki: Path, ns: str, endpoint: str) -> dict:
         rows = []
     ok = sorted(r["service"] for r in rows if r.get("status") == "ok")
     return {"from": ns, "check": f"operator lists every service healthy via {endpoint}", "services_ok": ok,
-            "passed": len(ok) == 8, "detail": out.stderr[-300:]}
+            "passed": set(ok) >= set(keys.SERVICES), "detail": out.stderr[-300:]}
 
 
 def run_link_cut(pki: Path) -> dict:
