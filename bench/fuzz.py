@@ -310,10 +310,10 @@ def fuzz_key(session: zenoh.Session, arm: ArmWatch, spec: QuerySpec, n: int, see
     largest_error = [prior.get("largest_error_reply_bytes", 0)]
     moved_then_failed: list[dict] = list(prior.get("moved_then_failed", []))
     n_moved_then_failed = [prior.get("n_moved_then_failed", 0)]
-    generated, schema_driven = [0], [prior.get("schema_driven", 0)]
+    generated, schema_driven = [0], [None]     # the schema phase's count, once it has ended
 
     def entry() -> dict:
-        return {"key": name, "inputs": max(generated[0], done_before), "schema_driven": max(schema_driven[0], min(n // 2, generated[0])),
+        return {"key": name, "inputs": max(generated[0], done_before), "schema_driven": generated[0] if schema_driven[0] is None else schema_driven[0],
                 "outcomes": dict(outcomes), "problems": problems[:20], "n_problems": n_problems[0],
                 "n_arm_motion": n_arm_motion[0], "moved_then_failed": moved_then_failed[:10],
                 "n_moved_then_failed": n_moved_then_failed[0], "largest_error_reply_bytes": largest_error[0],

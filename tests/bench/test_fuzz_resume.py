@@ -47,4 +47,5 @@ def test_a_resumed_run_sends_the_remaining_inputs_of_one_run_and_counts_as_one(s
     rest, resumed, _ = record_inputs(session, cut, monkeypatch)
     assert rest == straight[30:], "the resumed run must send the inputs the straight run sent after the 30th"
     assert resumed["inputs"] == N and resumed["outcomes"] == whole["outcomes"]
-    assert resumed["schema_driven"] == whole["schema_driven"] == N // 2
+    # What hypothesis made from the schema before the space ran out (a small one: vision/objects's).
+    assert resumed["schema_driven"] == whole["schema_driven"] and 0 < whole["schema_driven"] <= N // 2
