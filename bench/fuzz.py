@@ -4,11 +4,11 @@ Every service runs as its own process (as ``make demo`` starts them) on one rout
 key of ``schemas.keys.QUERIES``, N inputs (10,000 for the full run, ``--quick``: 200) go to it one
 at a time, as a stranger with only Zenoh, msgpack and ``schemas/json/`` would send them:
 
-* half from the request's JSON Schema (``schemas/json/<Request>.json``) through hypothesis
+* up to half from the request's JSON Schema (``schemas/json/<Request>.json``) through hypothesis
   strategies built here from the schema (:func:`strategy`): schema-valid envelopes and bodies,
   arrays as ``{dtype, shape, data}`` with bytes of the right length (hypothesis-jsonschema knows
   no msgpack bin, so its strings would never reach past the array check);
-* half byte mutations of those payloads, seeded: bit flips, truncation, insertion, random bytes,
+* the rest byte mutations of those payloads (hypothesis stops early on a small schema), seeded: bit flips, truncation, insertion, random bytes,
   a duplicated key, a float version, huge and non-finite numbers, deep nesting.
 
 Asserted, per key and in total: 0 crashes (an ``internal`` error, zero replies from a served key,
