@@ -20,7 +20,7 @@ from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.motion.wiring import MotionConfig
 from services.sim.trial import top_down_grasp
-from tests.sim.test_sim_service import StateLog
+from services.common.topic import TopicLog
 
 
 def reset_centered(sim, name: str) -> np.ndarray:
@@ -70,20 +70,18 @@ def test_unsafe_grasp_is_refused_before_moving(motion, sim):
 def test_a_grasp_below_the_table_is_refused_before_any_motion(motion, sim):
     """Issue 14: a top-down grasp at z = 0 once drove the arm 0.47 m to the pre-grasp first; every
     waypoint is now checked (workspace, table) before the first command goes to the arm."""
-    from tests.sim.test_sim_service import StateLog
 
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
     T = np.eye(4)
     T[:3, :3] = np.diag([1.0, -1.0, -1.0])   # approach straight down
     T[:3, 3] = (0.5, 0.0, 0.0)
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         log.wait_until(lambda s: True, 5)
         with pytest.raises(RemoteError) as err:
             call(sim, keys.MOTION_EXECUTE.key("demo"), ExecuteRequest(grasp=grasp_message(T)), ExecuteReply, 10)
-        n = len(log.states)
-        log.wait_until(lambda s: len(log.states) > n + 5, 5)   # states from after the refusal too
-        states = list(log.states)
+        log.wait_count(len(log.items) + 6, 5)   # states from after the refusal too
+        states = list(log.items)
     finally:
         log.close()
     assert err.value.code == ErrorCode.UNSAFE and "below the table" in err.value.message
@@ -128,7 +126,7 @@ def pick_held(sim, name: str) -> tuple[np.ndarray, np.ndarray]:
 def test_a_stop_interrupts_a_release_and_a_second_release_puts_the_object_back_where_it_was(motion, sim):
     before, T = pick_held(sim, "box_small")
     assert object_height(sim) - before[2] > 0.06        # up in the hand
-    arm = StateLog(sim)
+    arm = TopicLog(sim, keys.ARM_STATE, "demo")
     outcome: dict = {}
 
     def release():

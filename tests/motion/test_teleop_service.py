@@ -14,7 +14,8 @@ from schemas.motion import AssistRequest, AssistState, MotionStopReply, MotionSt
 from schemas.sim import GroundTruth, GroundTruthRequest, SimReset, SimScene
 from services.common.client import call
 from services.motion.assisted import DEFAULT_ASSIST
-from tests.sim.test_sim_service import StateLog, position
+from services.common.topic import TopicLog
+from tests.sim.test_sim_service import position
 
 INPUT_TIMEOUT_S, VELOCITY_DEADMAN_S = DEFAULT_ASSIST.input_timeout_s, DEFAULT_ASSIST.velocity_deadman_s
 
@@ -34,7 +35,7 @@ def test_inputs_move_the_arm_and_silence_stops_it(motion, sim):
     states: list[AssistState] = []
     sub = sim.declare_subscriber(keys.MOTION_ASSIST_STATE.key("demo"),
                                  lambda s: states.append(codec.decode(s.payload.to_bytes(), AssistState)))
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     teleop = sim.declare_publisher(keys.MOTION_TELEOP.key("demo"))
     try:
         started = call(sim, keys.MOTION_ASSIST.key("demo"), AssistRequest(frame=frame, pixel_uv=pixel), AssistState, 10)
@@ -76,14 +77,14 @@ def test_hitl_teleop_drives_the_arm_from_piped_input(motion, sim, sim_endpoint):
     from tests.conftest import REPO
 
     _, pixel = clicked_frame(sim)
-    log = StateLog(sim)
+    log = TopicLog(sim, keys.ARM_STATE, "demo")
     try:
         proc = subprocess.Popen([sys.executable, "-m", "services.orchestrator.cli", "teleop", "--at",
                                  f"{pixel[0]:.0f},{pixel[1]:.0f}", "-e", sim_endpoint], cwd=REPO,
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         log.wait_until(lambda s: s.mode == "idle" and not s.moving, 60)  # at view pose 0 (or already there)
         time.sleep(3.0)  # the assist session has started by now
-        start = position(log.states[-1])
+        start = position(log.items[-1])
         proc.stdin.write("0 0 1\n")
         proc.stdin.flush()
         log.wait_until(lambda s: s.mode == "velocity" and s.moving, 10)
