@@ -33,6 +33,7 @@ from services.vision.known.search import find_known_object
 from services.vision.object_cloud import ObjectCloudError, object_points_near
 from services.vision.segmentation import BACKENDS, DEFAULT_BACKEND, make_segmenter
 from services.vision.segmentation.model_free import ModelFreeConfig
+from services.vision.segmentation.hybrid import HybridConfig
 from services.vision.selection import USER_POINT_RADIUS_PX, select_and_vote
 
 #: The object frame's name in the poses ``vision/locate`` returns.
@@ -100,6 +101,9 @@ class VisionConfig(ServiceConfig):
     """The segmentation backend (services/vision/segmentation: ``BACKENDS``)."""
     model_free: ModelFreeConfig = Field(default_factory=ModelFreeConfig)
     """Thresholds of the ``model_free`` backend (services/vision/segmentation/model_free.py)."""
+    hybrid: HybridConfig = Field(default_factory=HybridConfig)
+    """When the ``hybrid`` backend lets the learned network's mask override the model-free one
+    (services/vision/segmentation/hybrid.py)."""
     learned_weights: Path | None = None
     """The ``learned`` backend's weights file; None: the ones shipped in
     services/vision/segmentation/weights/ (``make train`` writes them)."""
@@ -126,9 +130,16 @@ class VisionConfig(ServiceConfig):
         return value
 
     def make_segmenter(self):
-        """The configured backend; the model-free one with its thresholds, the learned one with its weights."""
+        """The configured backend; the model-free one with its thresholds, the learned one with its
+        weights, the hybrid with both."""
         if self.segmenter == "model_free":
             return make_segmenter(self.segmenter, config=self.model_free)
+        if self.segmenter == "hybrid":
+            from services.vision.segmentation.learned import LearnedConfig   # torch: only when asked for
+
+            learned = None if self.learned_weights is None else LearnedConfig(weights=self.learned_weights)
+            return make_segmenter(self.segmenter, config=self.hybrid, model_free=self.model_free, learned=learned,
+                                  radius_px=self.user_point_radius_px)
         if self.segmenter == "learned" and self.learned_weights is not None:
             return make_segmenter(self.segmenter, weights=self.learned_weights)
         return make_segmenter(self.segmenter)

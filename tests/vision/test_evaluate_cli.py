@@ -81,7 +81,7 @@ def test_evaluate_reports_every_instance_with_its_iou(capture):
     proc = _run("services.vision", "evaluate", "--replay", str(capture), "--labels", str(labels), "--json")
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(proc.stdout)
-    assert doc["frame"] == 0 and doc["backend"] == "model_free" and doc["image_px"] == [640, 480]
+    assert doc["frame"] == 0 and doc["backend"] == "hybrid" and doc["image_px"] == [640, 480]
     truth = read_labels(labels).ids
     assert [r["id"] for r in doc["instances"]] == [1, 2, 3] and doc["skipped"] == []
     for r in doc["instances"]:
@@ -117,7 +117,7 @@ def test_evaluate_text_and_colour_labels_on_another_frame(capture, tmp_path, cap
 
     assert main(["evaluate", "--replay", str(capture), "--frame", "1", "--min-px", "11000"]) == 0
     text = capsys.readouterr().out
-    assert text.startswith("model_free on frame 000001 of ") and " s per click" in text
+    assert text.startswith("hybrid on frame 000001 of ") and " s per click" in text
     assert "mean IoU " in text and "over 1 instance(s)" in text     # only the box_cube is that large
     assert "skipped (under 11000 px): 2 (" in text and "), 3 (" in text
 

@@ -37,7 +37,7 @@ def test_overlay_draws_the_clicked_objects_and_says_nothing_on_the_table(capture
     assert main(args) == 0
     report = json.loads(capsys.readouterr().out)
     (panel,) = report["panels"]
-    assert panel["backend"] == "model_free" and len(panel["clicks"]) == len(clicks) + 1
+    assert panel["backend"] == "hybrid" and len(panel["clicks"]) == len(clicks) + 1
     for click in panel["clicks"][:-1]:
         assert click["name"] is not None and 0 < click["image_share"] < 0.05   # an object, not the table
     assert panel["clicks"][-1]["name"] is None and panel["clicks"][-1]["image_share"] == 0.0

@@ -61,7 +61,7 @@ def test_segment_text_output_and_an_empty_pixel(recording, capsys):
     (["--at", "10,10"], "nowhere: not a folder"),
     (["--at", "9999,10"], "outside the 640x480 image"),
     (["--at", "10,10", "--frame", "42"], "no frame 000042"),
-    (["--at", "10,10", "--graspable", "dining table"], "not among the model_free backend's classes"),
+    (["--at", "10,10", "--graspable", "dining table"], "not among the hybrid backend's classes"),
 ])
 def test_bad_folders_and_pixels_exit_2(recording, capsys, args, message):
     folder = recording[0]

@@ -189,7 +189,10 @@ def test_instance_and_bbox_conventions():
 
 
 def test_backends_are_built_by_name():
-    assert isinstance(make_segmenter(), ModelFreeSegmenter)
+    from services.vision.segmentation.hybrid import HybridSegmenter
+
+    assert isinstance(make_segmenter(), HybridSegmenter)            # the default (issue 12: it beats model_free)
+    assert isinstance(make_segmenter("model_free"), ModelFreeSegmenter)
     with pytest.raises(ValueError, match="unknown segmentation backend"):
         make_segmenter("mask_rcnn")
 

@@ -95,8 +95,9 @@ class Segmenter(abc.ABC):
 BACKENDS: dict[str, str] = {
     "model_free": "services.vision.segmentation.model_free:ModelFreeSegmenter",
     "learned": "services.vision.segmentation.learned:LearnedSegmenter",
+    "hybrid": "services.vision.segmentation.hybrid:HybridSegmenter",
 }
-DEFAULT_BACKEND = "model_free"
+DEFAULT_BACKEND = "hybrid"
 
 
 def register_backend(name: str, target: str) -> None:
