@@ -11,7 +11,9 @@ an otherwise idle machine) are reported for
   table, ``_views``) at 320x240, 640x480 and 1280x720; at 640x480 also with depth 3x noisier and
   shifted 2 px against the colour image (a worse sensor and calibration), and with touching objects
   all of one colour (only geometry separates them);
-* **held-back generated scenes**: ``python -m services.sim generate``'s domain-randomized scenes
+* **held-back generated scenes** (and scenes 40-99 at 640x480 apart, which judge the hybrid
+  backend: its thresholds were chosen on the first 40 and our renders at 640x480):
+  ``python -m services.sim generate``'s domain-randomized scenes
   of seed 1 (training uses seed 0), at 640x480 and 1280x720: other tables, rooms, robot-like
   structures, camera heights and tilts, D435- and Kinect-like depth;
 
@@ -55,6 +57,10 @@ NOISE_SCALE, MISREGISTRATION_PX = 3.0, 2
 #: Held-back generated scenes: seed 1 (the training set is seed 0), the first N at each size.
 HELDBACK_SEED = 1
 HELDBACK_SCENES = {(640, 480): 40, (1280, 720): 12}
+#: More held-back scenes at 640x480, reported apart: the hybrid backend's thresholds were chosen on
+#: the first 40 and our renders at 640x480, so these (and the other sizes and sensors) judge it.
+HELDBACK_JUDGE = range(40, 100)
+JUDGE_SUBSET = f"held-back generated 640x480, scenes {HELDBACK_JUDGE.start}-{HELDBACK_JUDGE.stop - 1}"
 IOU_ANCHOR = "before issue 12: 0.94 (whole-frame model-free, our renders)"
 TARGETS = {(640, 480): "issue 12: <= 0.3 s (learned)", (1280, 720): "issue 12: <= 0.6 s (learned)"}
 
@@ -139,10 +145,10 @@ class Clicks:
         return out
 
 
-def _generated(width: int, height: int, n: int):
-    """(frame with its camera pose, instance ids) of the first n held-back generated scenes."""
+def _generated(width: int, height: int, n: int | range):
+    """(frame with its camera pose, instance ids) of the first n held-back generated scenes (or those of a range)."""
     with SceneGenerator(width, height) as gen:
-        for i in range(n):
+        for i in (range(n) if isinstance(n, int) else n):
             s = gen.scene(HELDBACK_SEED, i)
             arrays = {"K": s.K, "color_rgb": s.color_rgb, "depth_m": s.depth_m, "T_base_cam": s.T_base_cam}
             yield scene_frame(arrays, with_pose=True), s.instance_ids.astype(np.int32)
@@ -185,6 +191,8 @@ def main() -> None:
     for (width, height), n in HELDBACK_SCENES.items():
         for frame, ids in _generated(width, height, n):
             clicks.run(f"held-back generated {width}x{height}", frame, ids)
+    for frame, ids in _generated(640, 480, HELDBACK_JUDGE):
+        clicks.run(JUDGE_SUBSET, frame, ids)
 
     rows = []
     for width, height, _ in SIZES:
@@ -193,12 +201,15 @@ def main() -> None:
             rows += clicks.rows("our renders 640x480, worse sensor") + clicks.rows("our renders 640x480, one colour")
     for width, height in HELDBACK_SCENES:
         rows += clicks.rows(f"held-back generated {width}x{height}", TARGETS.get((width, height), ""))
+    rows += clicks.rows(JUDGE_SUBSET)
     if "model_free" in backends:
         rows += _class_rows(clicks.classes["model_free"])
     write_results("vision", rows, notes=f"both cores, backends {', '.join(backends)} on the same frames; our renders: "
                   f"{len(SEEDS)} scenes x {VIEWS_PER_SCENE} views of {OBJECTS_PER_SCENE[0]}-{OBJECTS_PER_SCENE[1] - 1} "
                   f"touching objects per size; held-back generated scenes: seed {HELDBACK_SEED}, "
-                  f"{', '.join(f'{n} at {w}x{h}' for (w, h), n in HELDBACK_SCENES.items())}; clicks at each visible "
+                  f"{', '.join(f'{n} at {w}x{h}' for (w, h), n in HELDBACK_SCENES.items())}, and scenes "
+                  f"{HELDBACK_JUDGE.start}-{HELDBACK_JUDGE.stop - 1} at 640x480 apart (the hybrid's thresholds were "
+                  f"chosen on the first 40 at 640x480 and our renders at 640x480); clicks at each visible "
                   f"object's most interior pixel")
 
 
