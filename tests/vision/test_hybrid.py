@@ -50,6 +50,12 @@ def test_a_merged_mask_is_cut_to_the_networks_object_and_keeps_its_class():
     assert (cut.mask <= two_objects).all()             # only ever a part of what geometry found
 
 
+def test_a_merge_whose_network_object_lies_beside_the_click_is_not_cut():
+    two_objects = box(20, 20, 100, 60)
+    (kept,) = hybrid([two_objects], [box(52, 20, 90, 60)]).segment_at(FRAME, (30, 40))   # 22 px to its left
+    assert (kept.mask == two_objects).all()
+
+
 def test_a_mask_the_network_agrees_with_or_sees_elsewhere_stands():
     mask = box(20, 20, 60, 60)
     (kept,) = hybrid([mask], [box(22, 22, 58, 58)]).segment_at(FRAME, (40, 40))          # the same object

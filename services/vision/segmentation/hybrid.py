@@ -85,11 +85,11 @@ class HybridSegmenter(Segmenter):
 
     def segment_at(self, frame: RGBD, pixel_uv: tuple[float, float]) -> list[Instance]:
         found = self.geometry.segment_at(frame, pixel_uv)
-        seen = self.network.segment_at(frame, pixel_uv)
-        if not seen:
-            return found
-        net = seen[0].mask
         u, v = (int(np.clip(round(c), 0, n - 1)) for c, n in zip(pixel_uv, frame.shape[::-1]))
+        seen = select_at_pixel(self.network.segment_at(frame, pixel_uv), pixel_uv, self.radius_px)
+        if seen is None:
+            return found
+        net = seen.mask
         under = next((i for i, inst in enumerate(found) if inst.mask[v, u]), None)
         if under is None:
             if select_at_pixel(found, pixel_uv, self.radius_px) is not None:
@@ -97,16 +97,18 @@ class HybridSegmenter(Segmenter):
             free = net & ~np.any([inst.mask for inst in found], axis=0) if found else net
             if not free[v, u]:
                 return found
-            return found + [Instance.from_mask(_piece_at(free, u, v), OBJECT, seen[0].confidence,
-                                               {OBJECT: seen[0].confidence})]
+            return found + [Instance.from_mask(_piece_at(free, u, v), OBJECT, seen.confidence,
+                                               {OBJECT: seen.confidence})]
         candidate = found[under]
-        r = max(1, round(self.config.widen_fraction * frame.shape[1]))
-        widened = cv2.dilate(net.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+        r = round(self.config.widen_fraction * frame.shape[1])
+        widened = cv2.dilate(net.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0 \
+            if r else net
         merged = (candidate.area_px > self.config.merged_area_ratio * np.count_nonzero(widened)
                   and np.count_nonzero(net & candidate.mask) >= self.config.inside_fraction * np.count_nonzero(net))
-        if not merged:
+        inside = candidate.mask & widened
+        if not (merged and inside[v, u]):   # no merge, or the network's object lies beside the click
             return found
-        cut = _piece_at(candidate.mask & widened, u, v)
+        cut = _piece_at(inside, u, v)
         return found[:under] + [Instance.from_mask(cut, candidate.class_name, candidate.confidence,
                                                    candidate.class_scores)] + found[under + 1:]
 
