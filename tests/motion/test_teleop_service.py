@@ -32,9 +32,7 @@ def clicked_frame(sim):
 
 def test_inputs_move_the_arm_and_silence_stops_it(motion, sim):
     frame, pixel = clicked_frame(sim)
-    states: list[AssistState] = []
-    sub = sim.declare_subscriber(keys.MOTION_ASSIST_STATE.key("demo"),
-                                 lambda s: states.append(codec.decode(s.payload.to_bytes(), AssistState)))
+    assist = TopicLog(sim, keys.MOTION_ASSIST_STATE, "demo")
     log = TopicLog(sim, keys.ARM_STATE, "demo")
     teleop = sim.declare_publisher(keys.MOTION_TELEOP.key("demo"))
     try:
@@ -53,14 +51,11 @@ def test_inputs_move_the_arm_and_silence_stops_it(motion, sim):
             call(sim, keys.MOTION_ASSIST.key("demo"), AssistRequest(frame=frame, pixel_uv=pixel), AssistState, 10)
         assert err.value.code == ErrorCode.BUSY
         assert call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5).interrupted == ["assist"]
-        deadline = time.monotonic() + 3
-        while not (states and not states[-1].active) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert states and not states[-1].active
+        assist.wait_until(lambda s: not s.active, 3)      # the assisted control ended with the stop
     finally:
         teleop.undeclare()
         log.close()
-        sub.undeclare()
+        assist.close()
 
 
 def test_assist_refuses_a_pixel_without_depth(motion, sim):

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from schemas import codec, keys
+from schemas import keys
 from schemas.driver import ArmState
 from schemas.errors import CallTimeout, ErrorCode, RemoteError
 from schemas.motion import MotionStopReply, MotionStopRequest, ViewRequest
-from schemas.orchestrator import TaskReply, TaskRequest, WorkflowEvent
+from schemas.orchestrator import TaskReply, TaskRequest
 from services.common.client import call
 from services.common.config import client_of
 from services.common.service import Service
@@ -72,9 +72,7 @@ def test_20_simultaneous_tasks_one_runs_19_busy_at_once_and_nothing_runs_after_i
     outcomes: list[tuple[str, float]] = []
     lock = threading.Lock()
     go = threading.Event()
-    events: list[tuple[float, WorkflowEvent]] = []
-    sub = sim.declare_subscriber(keys.ORCHESTRATOR_EVENTS.key("demo"),
-                                 lambda s: events.append((time.monotonic(), codec.decode(s.payload.to_bytes(), WorkflowEvent))))
+    events = TopicLog(sim, keys.ORCHESTRATOR_EVENTS, "demo")
 
     def one() -> None:
         go.wait()
@@ -108,7 +106,7 @@ def test_20_simultaneous_tasks_one_runs_19_busy_at_once_and_nothing_runs_after_i
         still = log.wait_until(lambda s: not s.moving and time.monotonic() > deadline, 5)
         stopped_at = time.monotonic()
         assert stopped_at - deadline < 1.5, f"the arm moved on {stopped_at - deadline:.2f} s after the caller left"
-        assert any("caller stopped waiting" in e.message for _, e in events if e.status == "failed"), events
+        assert any("caller stopped waiting" in e.message for e in events.items if e.status == "failed"), events.items
         # ... and nothing runs afterwards: a second of states (100 at 100 Hz) shows no motion.
         log.wait_count(len(log.items) + 101, 10)
         after = [s for s, t in zip(log.items, log.arrived_s) if t >= stopped_at]
@@ -122,7 +120,7 @@ def test_20_simultaneous_tasks_one_runs_19_busy_at_once_and_nothing_runs_after_i
         for t in threads:
             t.join(30)
         log.close()
-        sub.undeclare()
+        events.close()
         call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
 
 
