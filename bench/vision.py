@@ -145,10 +145,10 @@ class Clicks:
         return out
 
 
-def _generated(width: int, height: int, n: int | range):
-    """(frame with its camera pose, instance ids) of the first n held-back generated scenes (or those of a range)."""
+def _generated(width: int, height: int, scenes: range):
+    """(frame with its camera pose, instance ids) of the held-back generated scenes of that range."""
     with SceneGenerator(width, height) as gen:
-        for i in (range(n) if isinstance(n, int) else n):
+        for i in scenes:
             s = gen.scene(HELDBACK_SEED, i)
             arrays = {"K": s.K, "color_rgb": s.color_rgb, "depth_m": s.depth_m, "T_base_cam": s.T_base_cam}
             yield scene_frame(arrays, with_pose=True), s.instance_ids.astype(np.int32)
@@ -189,7 +189,7 @@ def main() -> None:
                 for _, frame, ids in _views(world, np.random.default_rng(1), ONE_COLOUR_SEEDS, one_colour=True):
                     clicks.run("our renders 640x480, one colour", frame, ids)
     for (width, height), n in HELDBACK_SCENES.items():
-        for frame, ids in _generated(width, height, n):
+        for frame, ids in _generated(width, height, range(n)):
             clicks.run(f"held-back generated {width}x{height}", frame, ids)
     for frame, ids in _generated(640, 480, HELDBACK_JUDGE):
         clicks.run(JUDGE_SUBSET, frame, ids)
