@@ -11,7 +11,7 @@ import numpy as np
 from pydantic import Field, field_validator
 from scipy.spatial.transform import Rotation
 
-from schemas.base import Message, Quaternion, Struct, Vector3
+from schemas.base import Coordinate, Message, Quaternion, Struct, Vector3
 
 FRAME_BASE = "base"                      # B: the robot base, z up
 FRAME_CAMERA = "camera_optical"          # C: z forward, x right, y down
@@ -58,6 +58,30 @@ class Pose(Struct):
         T[:3, :3] = Rotation.from_quat(self.orientation_xyzw).as_matrix()
         T[:3, 3] = self.position_m
         return T
+
+
+#: How far a plane's normal may stray from unit length before it is refused rather than normalized.
+NORMAL_NORM_TOLERANCE = 1e-3
+
+
+class Plane(Struct):
+    """A plane in a named frame: the points p with normal . p + offset_m = 0; normal . p + offset_m
+    is a point's height above it (the support an object stands on: normal up)."""
+
+    frame: str = Field(min_length=1, max_length=64)
+    """The frame of ``normal`` and ``offset_m``, e.g. ``base``."""
+    normal: Vector3
+    """Unit normal, pointing to the side the heights are positive on."""
+    offset_m: Coordinate
+    """Metres."""
+
+    @field_validator("normal")
+    @classmethod
+    def _unit_normal(cls, n: tuple[float, ...]) -> tuple[float, ...]:
+        norm = float(np.linalg.norm(n))
+        if abs(norm - 1.0) > NORMAL_NORM_TOLERANCE:
+            raise ValueError(f"normal has length {norm:.6g}; a unit vector (within {NORMAL_NORM_TOLERANCE}) is required")
+        return tuple(float(v) / norm for v in n)
 
 
 class PoseStamped(Message):

@@ -6,7 +6,7 @@ from pydantic import Field
 
 from schemas.arrays import Array
 from schemas.base import Message, PixelUV, Vector3
-from schemas.geometry import Pose
+from schemas.geometry import Plane, Pose
 from schemas.grasp import Grasp
 from schemas.sensing import FrameId, FrameOrId, PointCloud
 
@@ -66,7 +66,7 @@ class SceneRequest(Message):
 
 class SceneReply(Message):
     schema_name = "hitl.SceneReply"
-    schema_version = 1
+    schema_version = 2   # 2: the support plane
 
     object: PointCloud
     scene: PointCloud
@@ -74,6 +74,9 @@ class SceneReply(Message):
     """The selected point in B."""
     alignment_residual_m: float | None = None
     """RMS distance between the views after alignment."""
+    support: Plane | None = None
+    """The plane the selected object stands on, in B (fitted on the first view's crop round the
+    point); None when there is none. Pass it on in ``RefineRequest.support``."""
 
 
 class LocateRequest(Message):

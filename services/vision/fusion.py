@@ -12,15 +12,24 @@ poses of sec. 8.3.1):
   3. voxel-downsample (``voxel_m``), drop statistical outliers (the flying pixels at depth
      edges), estimate normals turned towards that view's camera (open3d).
 
-Then, when ``align`` is on, every further view is registered to the first by point-to-plane ICP
-(coarse to fine, ``align_distances_m``), only along the directions the surfaces pin down
-(:func:`_icp_observable`): "the accuracy ... mainly depends on the accuracy of
-the camera sensors and the camera-robot calibration" (sec. 4.3), and ICP takes out the few mm a
-calibration or the arm's kinematics leave. The residual is measured before and after, as the
-median point-to-plane distance of a view's points to the first view's surface where they overlap.
-A correction larger than ``max_correction_m`` / ``max_correction_deg``, or one that does not
-lower the residual by ``align_min_gain_m``, is refused (ICP slid along the table or round a
-cylinder) and the camera poses are kept.
+The first view is the reference (:class:`ReferenceView`): step 3 in full, its KD-tree, and the
+support plane under the selected point; the workflow prepares it while the arm moves on to the
+second view pose. Every further view, after steps 1-2 and the voxel grid:
+
+  4. when ``align`` is on, is registered to the first by point-to-plane ICP (coarse to fine,
+     ``align_distances_m``), only along the directions the surfaces pin down
+     (:func:`_icp_observable`): "the accuracy ... mainly depends on the accuracy of the camera
+     sensors and the camera-robot calibration" (sec. 4.3), and ICP takes out the few mm a
+     calibration or the arm's kinematics leave. The residual is measured before and after, as the
+     median point-to-plane distance of a view's points to the first view's surface where they
+     overlap. A correction larger than ``max_correction_m`` / ``max_correction_deg``, or one that
+     does not lower the residual by ``align_min_gain_m``, is refused (ICP slid along the table or
+     round a cylinder) and the camera poses are kept;
+  5. adds what the first view has not seen: its points on a surface the first view holds
+     (``same_surface_m``, facing both cameras) are left out, and only the rest goes through the rest
+     of step 3. The first view's points stand for the shared surface, so a pose error ICP did not
+     take out leaves no doubled surface, and step 3's outlier and normal searches, the costliest part
+     after the scan, run on the 15-40 % of the second view that is new.
 
 The result is the scene cloud in B (object and its surroundings: what the grasp detector and the
 refinement's collision checks need) and, when per-view object masks are given, the object's own
@@ -32,7 +41,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -41,7 +50,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from services.core.frames import RGBD
-from services.core.support import MAX_OBJECT_EXTENT_M
+from services.core.support import MAX_OBJECT_EXTENT_M, SupportPlane
+from services.vision.object_cloud import support_under
 
 
 @dataclass(frozen=True)
@@ -100,13 +110,19 @@ class FusionParams:
     stride through them; the fixed view keeps all of its own): six unknowns are pinned down by far
     fewer, and the nearest-neighbour queries of every step cost in proportion. Measured on the mug
     scene of tests/vision/test_fusion.py: the same correction to 0.1 mm, a third of the time."""
+    same_surface_m: float = 0.003
+    """[choice] A later view's point lies on a surface the first view holds (and adds nothing: step 5)
+    when a first-view point is within this across and the point within this of its tangent plane:
+    1.5 voxels, the farthest a point of one 2 mm sampling of a surface lies from the nearest point of
+    another, plus the depth noise (about 1 mm at 0.5 m). Thinner than the 4 mm wall of a cup, whose
+    other side faces away from the first view and is told apart by that."""
     min_view_points: int = 100
     """A view with fewer points than this in the crop is refused: it holds no surface worth fusing
     (also the fewest ICP correspondences a step is solved from)."""
 
     def __post_init__(self) -> None:
         for name in ("crop_radius_m", "crop_below_m", "voxel_m", "outlier_std_ratio", "normal_radius_voxels", "align_min_gain_m",
-                     "icp_converged_m", "max_correction_m", "max_correction_deg"):
+                     "icp_converged_m", "max_correction_m", "max_correction_deg", "same_surface_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
@@ -129,34 +145,75 @@ class FusionParams:
 DEFAULT_FUSION = FusionParams()
 
 
+class ReferenceView:
+    """The first view, processed in full (step 3), and what aligning the others to it needs: its
+    KD-tree, its copies thinned for the coarse ICP stages, and the support plane under the selected
+    point. Built once (the workflow prepares it while the arm moves on to the next view pose, and
+    a :class:`ViewCache` keeps it) and only read after."""
+
+    def __init__(self, cloud: o3d.geometry.PointCloud, center: np.ndarray, params: FusionParams):
+        self.cloud, self.center = cloud, center
+        self.points, self.normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+        self.tree = cKDTree(self.points)
+        self.stages = []        # per ICP stage: (points, normals, KD-tree) thinned to half its distance
+        for distance in params.align_distances_m:
+            thinned = _thinned(cloud, distance / 2, params)
+            points = np.asarray(thinned.points)
+            self.stages.append((points, np.asarray(thinned.normals), self.tree if thinned is cloud else cKDTree(points)))
+        self._support: list[SupportPlane | None] = []
+        self._lock = threading.Lock()
+
+    @property
+    def support(self) -> SupportPlane | None:
+        """The support plane under the selected point, fitted to this view's crop
+        (:func:`services.vision.object_cloud.support_under`); fitted on first use. The other views
+        are aligned to this one, so the plane stands in the fused cloud as it does here."""
+        with self._lock:
+            if not self._support:
+                self._support.append(support_under(self.points, self.center))
+            return self._support[0]
+
+
 class ViewCache:
-    """The last few views' processed crops (step 3 above), keyed by the frame's id, the crop
-    centre and the parameters: a view prepared while the arm moves on (``vision/scene`` with view 0
-    alone) is not processed again when both views are fused. Entries are copied in and out. A frame
-    id names one frame's pixels and camera pose (``services/core/frames.py``), so no hashing."""
+    """The last few views' processed crops, keyed by the frame's id, the crop centre, the view's
+    role (the first view, the reference, is processed in full: :class:`ReferenceView`; the others
+    are voxelized crops, until they are aligned to it) and the parameters: a view prepared while the
+    arm moves on (``vision/scene`` with view 0 alone) is not processed again when both views are
+    fused. A frame id names one frame's pixels and camera pose (``services/core/frames.py``), so no
+    hashing. References are shared (read-only); the other crops are copied in and out."""
 
     def __init__(self, size: int = 4):
         self.size = size
-        self._entries: OrderedDict[tuple, o3d.geometry.PointCloud] = OrderedDict()
+        self._entries: OrderedDict[tuple, ReferenceView | o3d.geometry.PointCloud] = OrderedDict()
         self._lock = threading.Lock()
         self.hits = 0
 
     @staticmethod
-    def key(frame: RGBD, center: np.ndarray, params: FusionParams) -> tuple:
-        return frame.frame_id, tuple(np.round(center, 6)), params
+    def key(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> tuple:
+        return frame.frame_id, tuple(np.round(center, 6)), index == 0, params
 
-    def view(self, frame: RGBD, center: np.ndarray, index: int, params: FusionParams = DEFAULT_FUSION
+    def reference(self, frame: RGBD, center: np.ndarray, params: FusionParams = DEFAULT_FUSION) -> ReferenceView:
+        """The first view, its support plane fitted (the prepare step has the time for it)."""
+        view = self._get(frame, center, 0, params, lambda: _reference(frame, center, params))
+        view.support
+        return view
+
+    def crop(self, frame: RGBD, center: np.ndarray, index: int, params: FusionParams = DEFAULT_FUSION
              ) -> o3d.geometry.PointCloud:
-        key = self.key(frame, center, params)
+        """Another view's voxelized crop (a copy)."""
+        return o3d.geometry.PointCloud(self._get(frame, center, index, params, lambda: _crop(frame, center, index, params)))
+
+    def _get(self, frame: RGBD, center: np.ndarray, index: int, params: FusionParams, make):
+        key = self.key(frame, center, index, params)
         with self._lock:
             cached = self._entries.get(key)
             if cached is not None:
                 self._entries.move_to_end(key)
                 self.hits += 1
-                return o3d.geometry.PointCloud(cached)
-        view = _view_cloud(frame, center, index, params)
+                return cached
+        view = make()
         with self._lock:
-            self._entries[key] = o3d.geometry.PointCloud(view)
+            self._entries[key] = view
             while len(self._entries) > self.size:
                 self._entries.popitem(last=False)
         return view
@@ -175,6 +232,7 @@ class ViewAlignment:
     residual_before_m: float    # median point-to-plane distance to the first view where they overlap
     residual_after_m: float
     overlap: float              # fraction of the view's points within align_distances_m[0] of the first view
+    added: float = 1.0          # fraction of the view's points that the first view had not seen (step 5)
 
 
 @dataclass(frozen=True)
@@ -187,6 +245,7 @@ class FusedCloud:
     object_points_base: np.ndarray | None   # (M, 3) points inside the object masks, when given
     T_base_cam: list[np.ndarray]            # per view, after the correction
     alignments: list[ViewAlignment]         # per view
+    reference: ReferenceView                # the first view; its ``support`` is the plane under the point
 
     @property
     def residual_m(self) -> float:
@@ -213,34 +272,37 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     masks = list(masks)
     if len(masks) != len(frames):
         raise FusionError(f"{len(masks)} masks for {len(frames)} frames")
-
-    views, objects = [], []
     for i, (frame, mask) in enumerate(zip(frames, masks)):
         if frame.T_base_cam is None:
             raise FusionError(f"frame {i} has no camera pose (T_base_cam): its points cannot be placed in B")
-        views.append(cache.view(frame, center, i, params) if cache is not None else _view_cloud(frame, center, i, params))
-        objects.append(_object_points(frame, mask, views[-1], i) if mask is not None else None)
+        if mask is not None and np.shape(mask) != frame.shape:
+            raise FusionError(f"mask {i} is {np.shape(mask)}, its frame {frame.shape}")
 
+    reference = cache.reference(frames[0], center, params) if cache is not None else _reference(frames[0], center, params)
+    views = [reference.cloud]
     T_base_cam = [np.asarray(frames[0].T_base_cam, dtype=np.float64)]
     alignments = [ViewAlignment(np.eye(4), False, 0.0, 0.0, 1.0)]
-    for frame, view in zip(frames[1:], views[1:]):
-        alignment = _align(view, views[0], center, params) if align else _unaligned(view, views[0], params)
-        view.transform(alignment.correction)
-        alignments.append(alignment)
+    for i, frame in enumerate(frames[1:], start=1):
+        crop = cache.crop(frame, center, i, params) if cache is not None else _crop(frame, center, i, params)
+        alignment = _align(crop, reference, center, params) if align else _unaligned(crop, reference, params)
+        crop.transform(alignment.correction)
         T_base_cam.append(alignment.correction @ frame.T_base_cam)
+        added = np.flatnonzero(~on_reference_surface(reference, np.asarray(crop.points), T_base_cam[-1][:3, 3], params))
+        views.append(_cleaned(crop.select_by_index(added), T_base_cam[-1][:3, 3], params))
+        alignments.append(replace(alignment, added=len(added) / len(crop.points)))
 
+    object_points = None
+    if any(m is not None for m in masks):
+        object_points = np.vstack([_object_points(frame, T, mask, view)
+                                   for frame, T, mask, view in zip(frames, T_base_cam, masks, views) if mask is not None])
     merged = o3d.geometry.PointCloud()
     for view in views:
         merged += view
-    merged = merged.voxel_down_sample(params.voxel_m)
+    merged = merged.voxel_down_sample(params.voxel_m) if len(views) > 1 else merged
     merged.normalize_normals()
-    object_points = None
-    if any(o is not None for o in objects):
-        object_points = np.vstack([o @ a.correction[:3, :3].T + a.correction[:3, 3]
-                                   for o, a in zip(objects, alignments) if o is not None])
     return FusedCloud(points_base=np.asarray(merged.points), normals_base=np.asarray(merged.normals),
                       colors_rgb=np.round(np.asarray(merged.colors) * 255).astype(np.uint8),
-                      object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments)
+                      object_points_base=object_points, T_base_cam=T_base_cam, alignments=alignments, reference=reference)
 
 
 def in_crop(points_base: np.ndarray, center_base: np.ndarray, params: FusionParams = DEFAULT_FUSION) -> np.ndarray:
@@ -272,8 +334,8 @@ def crop_window(frame: RGBD, center_base: np.ndarray, params: FusionParams = DEF
     return window
 
 
-def _view_cloud(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> o3d.geometry.PointCloud:
-    """One view's crop in B: voxelized, outliers dropped, normals towards its camera."""
+def _crop(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> o3d.geometry.PointCloud:
+    """One view's crop in B (steps 1 and 2), voxelized, with colours."""
     valid = (frame.depth_m > 0) & crop_window(frame, center, params)
     points = frame.points_base(valid)
     keep = in_crop(points, center, params)
@@ -283,22 +345,45 @@ def _view_cloud(frame: RGBD, center: np.ndarray, index: int, params: FusionParam
                           f"at least {params.min_view_points}); does the camera see it?")
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[keep]))
     pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[valid][keep] / 255.0)
-    pc = pc.voxel_down_sample(params.voxel_m)
+    return pc.voxel_down_sample(params.voxel_m)
+
+
+def _cleaned(pc: o3d.geometry.PointCloud, camera_base: np.ndarray, params: FusionParams) -> o3d.geometry.PointCloud:
+    """Step 3's rest: statistical outliers dropped, normals estimated and turned towards the camera."""
+    if len(pc.points) <= params.outlier_neighbours:
+        return pc          # a sliver too small to judge: kept as seen (normals from what there is)
     pc, _ = pc.remove_statistical_outlier(params.outlier_neighbours, params.outlier_std_ratio)
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius_voxels * params.voxel_m,
                                                              params.normal_max_neighbours))
-    pc.orient_normals_towards_camera_location(frame.T_base_cam[:3, 3])
+    pc.orient_normals_towards_camera_location(camera_base)
     return pc
 
 
-def _object_points(frame: RGBD, mask: np.ndarray, view: o3d.geometry.PointCloud, index: int) -> np.ndarray:
-    """The points of the view's processed crop (voxelized, outliers dropped) that its camera sees in
-    ``mask``: the object's points, cleaned once with the scene's."""
-    mask = np.asarray(mask)
-    if mask.shape != frame.shape:
-        raise FusionError(f"mask {index} is {mask.shape}, its frame {frame.shape}")
+def _reference(frame: RGBD, center: np.ndarray, params: FusionParams) -> ReferenceView:
+    return ReferenceView(_cleaned(_crop(frame, center, 0, params), frame.T_base_cam[:3, 3], params), center, params)
+
+
+def on_reference_surface(reference: ReferenceView, points: np.ndarray, camera_base: np.ndarray, params: FusionParams) -> np.ndarray:
+    """(N,) bool: the (aligned) points of another view that lie on a surface the reference already
+    holds: a reference point within ``same_surface_m`` across, the point within ``same_surface_m``
+    of its tangent plane, and that surface facing this view's camera too (the other side of a
+    cup's 4 mm wall faces away, and is new)."""
+    distance, nearest = reference.tree.query(points, distance_upper_bound=params.same_surface_m)
+    near = np.flatnonzero(np.isfinite(distance))
+    q, n = reference.points[nearest[near]], reference.normals[nearest[near]]
+    on_plane = np.abs(np.einsum("ij,ij->i", points[near] - q, n)) <= params.same_surface_m
+    facing = np.einsum("ij,ij->i", camera_base - points[near], n) > 0
+    seen = np.zeros(len(points), bool)
+    seen[near[on_plane & facing]] = True
+    return seen
+
+
+def _object_points(frame: RGBD, T_base_cam: np.ndarray, mask: np.ndarray, view: o3d.geometry.PointCloud) -> np.ndarray:
+    """The points of the view's processed crop (voxelized, outliers dropped; for a view after the
+    first, what it added) that its camera, at ``T_base_cam``, sees in ``mask``: the object's
+    points, cleaned once with the scene's."""
     points = np.asarray(view.points)
-    T_cam_base = np.linalg.inv(frame.T_base_cam)
+    T_cam_base = np.linalg.inv(T_base_cam)
     p = points @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
     k = frame.intrinsics
     h, w = frame.shape
@@ -307,22 +392,24 @@ def _object_points(frame: RGBD, mask: np.ndarray, view: o3d.geometry.PointCloud,
         v = np.round(k.cy_px + k.fy_px * p[:, 1] / p[:, 2])
     seen = (p[:, 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     inside = np.zeros(len(points), bool)
-    inside[seen] = mask.astype(bool)[v[seen].astype(int), u[seen].astype(int)]
+    inside[seen] = np.asarray(mask).astype(bool)[v[seen].astype(int), u[seen].astype(int)]
     return points[inside].copy()
 
 
-def _align(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, center: np.ndarray,
+def _align(view: o3d.geometry.PointCloud, reference: ReferenceView, center: np.ndarray,
            params: FusionParams) -> ViewAlignment:
-    """Degeneracy-aware point-to-plane ICP of ``view`` onto ``first``, coarse to fine; refused when
-    implausible or of no gain (see the module docstring)."""
-    first_tree = cKDTree(np.asarray(first.points))
-    before, overlap_before = residual(view, first, np.eye(4), params, first_tree)
+    """Degeneracy-aware point-to-plane ICP of ``view`` onto the reference, coarse to fine; refused
+    when implausible or of no gain (see the module docstring)."""
+    before, overlap_before = residual(view, reference, np.eye(4), params)
+    if before < params.align_min_gain_m:
+        # No correction can lower a residual by more than the residual itself: the views agree,
+        # and ICP (a third of the fusion after the scan) is not run.
+        return ViewAlignment(np.eye(4), False, before, before, overlap_before)
     T = np.eye(4)
-    for distance in params.align_distances_m:
-        source, target = _thinned(view, distance / 2), _thinned(first, distance / 2)
-        T = _icp_observable(_at_most(np.asarray(source.points), params.icp_max_points), np.asarray(target.points),
-                            np.asarray(target.normals), T, distance, center, params)
-    after, overlap = residual(view, first, T, params, first_tree)
+    for distance, (points, normals, tree) in zip(params.align_distances_m, reference.stages):
+        source = np.asarray(_thinned(view, distance / 2, params).points)
+        T = _icp_observable(_at_most(source, params.icp_max_points), points, normals, tree, T, distance, center, params)
+    after, overlap = residual(view, reference, T, params)
     angle_deg = np.degrees(Rotation.from_matrix(T[:3, :3]).magnitude())
     plausible = np.linalg.norm(T[:3, 3]) <= params.max_correction_m and angle_deg <= params.max_correction_deg
     if not plausible or after > before - params.align_min_gain_m:
@@ -330,10 +417,10 @@ def _align(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, center
     return ViewAlignment(T, True, before, after, overlap)
 
 
-def _icp_observable(source: np.ndarray, target: np.ndarray, normals: np.ndarray, T: np.ndarray, distance: float,
-                    center: np.ndarray, params: FusionParams) -> np.ndarray:
+def _icp_observable(source: np.ndarray, target: np.ndarray, normals: np.ndarray, tree: cKDTree, T: np.ndarray,
+                    distance: float, center: np.ndarray, params: FusionParams) -> np.ndarray:
     """Point-to-plane ICP (Gauss-Newton, small-angle steps) that moves only along the directions
-    the surfaces pin down.
+    the surfaces pin down (``tree``: the KD-tree of ``target``).
 
     open3d's ICP solves every direction, and where the scene is symmetric (a cylinder on a plane)
     the solution slides freely: measured 27 deg round a mug's axis with the residual unchanged.
@@ -342,7 +429,6 @@ def _icp_observable(source: np.ndarray, target: np.ndarray, normals: np.ndarray,
     of optimization-based state estimation problems", ICRA 2016): there the camera pose, the prior,
     stands. Rotations are taken about the crop centre and scaled by the crop radius, so a unit of
     rotation moves the points as far as a unit of translation and the eigenvalues compare."""
-    tree = cKDTree(target)
     radius = params.crop_radius_m
     for _ in range(params.icp_iterations):
         moved = source @ T[:3, :3].T + T[:3, 3]
@@ -370,29 +456,32 @@ def _at_most(points: np.ndarray, n: int) -> np.ndarray:
     return points[::-(-len(points) // n)] if len(points) > n else points
 
 
-def _thinned(pc: o3d.geometry.PointCloud, voxel_m: float) -> o3d.geometry.PointCloud:
+def _thinned(pc: o3d.geometry.PointCloud, voxel_m: float, params: FusionParams) -> o3d.geometry.PointCloud:
+    """``pc`` on a coarser voxel grid; itself when that is no coarser than the fusion's own voxel."""
+    if voxel_m <= params.voxel_m:
+        return pc
     out = pc.voxel_down_sample(voxel_m)
-    out.normalize_normals()
+    if out.has_normals():
+        out.normalize_normals()
     return out
 
 
-def _unaligned(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, params: FusionParams) -> ViewAlignment:
-    before, overlap = residual(view, first, np.eye(4), params)
+def _unaligned(view: o3d.geometry.PointCloud, reference: ReferenceView, params: FusionParams) -> ViewAlignment:
+    before, overlap = residual(view, reference, np.eye(4), params)
     return ViewAlignment(np.eye(4), False, before, before, overlap)
 
 
-def residual(view: o3d.geometry.PointCloud, first: o3d.geometry.PointCloud, T: np.ndarray,
-             params: FusionParams = DEFAULT_FUSION, first_tree: cKDTree | None = None) -> tuple[float, float]:
-    """(median point-to-plane distance, overlap fraction) of ``view`` moved by T against ``first``'s
-    surface, over the view's points (``icp_max_points`` of them) within the first (widest) ICP distance
-    of it. Point-to-plane, because the distance between two samplings of one surface is not zero point
-    to point. ``first_tree``: a KD-tree of ``first``'s points, when the caller has one."""
+def residual(view: o3d.geometry.PointCloud, reference: ReferenceView, T: np.ndarray,
+             params: FusionParams = DEFAULT_FUSION) -> tuple[float, float]:
+    """(median point-to-plane distance, overlap fraction) of ``view`` moved by T against the
+    reference's surface, over the view's points (``icp_max_points`` of them) within the first
+    (widest) ICP distance of it. Point-to-plane, because the distance between two samplings of one
+    surface is not zero point to point."""
     points = _at_most(np.asarray(view.points), params.icp_max_points) @ T[:3, :3].T + T[:3, 3]
-    tree = first_tree if first_tree is not None else cKDTree(np.asarray(first.points))
-    distance, nearest = tree.query(points, distance_upper_bound=params.align_distances_m[0])
+    distance, nearest = reference.tree.query(points, distance_upper_bound=params.align_distances_m[0])
     near = np.isfinite(distance)
     if not near.any():
         return float("inf"), 0.0
-    offset = points[near] - np.asarray(first.points)[nearest[near]]
-    to_plane = np.abs(np.einsum("ij,ij->i", offset, np.asarray(first.normals)[nearest[near]]))
+    offset = points[near] - reference.points[nearest[near]]
+    to_plane = np.abs(np.einsum("ij,ij->i", offset, reference.normals[nearest[near]]))
     return float(np.median(to_plane)), float(near.mean())

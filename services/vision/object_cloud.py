@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from services.core.support import UP_BASE, fit_support_plane
+from services.core.support import UP_BASE, SupportPlane, fit_support_plane
 
 #: Points within this distance of the support plane belong to it (m) [choice: about 3x the depth
 #: noise of a D435 at 0.5 m, so the table's noise band is removed whole].
@@ -27,14 +27,25 @@ class ObjectCloudError(ValueError):
     """No object found near the selected point."""
 
 
-def object_points_near(points_base: np.ndarray, point_base: np.ndarray) -> np.ndarray:
-    """(M, 3) points of the object the selected point lies on, out of a scene cloud in B (z up)."""
+def support_under(points_base: np.ndarray, point_base: np.ndarray) -> SupportPlane | None:
+    """The support plane under the selected point, out of (N, 3) points in B round it (the core fit:
+    RANSAC near the point, facing base +z); None when there is none."""
+    return fit_support_plane(np.asarray(points_base, dtype=np.float64), distance_m=SUPPORT_DISTANCE_M, up=UP_BASE,
+                             near_point=np.asarray(point_base, dtype=np.float64))
+
+
+def object_points_near(points_base: np.ndarray, point_base: np.ndarray, support: SupportPlane | None = None
+                       ) -> np.ndarray:
+    """(M, 3) points of the object the selected point lies on, out of a scene cloud in B (z up).
+    ``support``: the plane under the point when it is known (the fusion fits it on the first view
+    while the arm moves on); else it is fitted here, to ``points_base``."""
     points = np.asarray(points_base, dtype=np.float64)
     if len(points) < CLUSTER_MIN_POINTS:
         raise ObjectCloudError(f"the scene cloud has {len(points)} points; nothing to cluster")
     # The fused cloud is already a crop round the point (the fusion's column, down to the support under the
     # tallest object): all of it is searched.
-    support = fit_support_plane(points, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE, near_point=point_base)
+    if support is None:
+        support = support_under(points, point_base)
     if support is None:
         raise ObjectCloudError("no support plane under the selected point")
     above = points[support.height_m(points) > SUPPORT_DISTANCE_M]

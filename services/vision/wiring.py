@@ -17,7 +17,7 @@ from pydantic import Field, field_validator
 from schemas import keys
 from schemas.driver import CaptureRequest, RGBDBurst
 from schemas.errors import BadRequest, NotFound
-from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose
+from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Plane, Pose
 from schemas.grasp import Grasp
 from schemas.sensing import FrameOrId, PointCloud, RGBDFrame
 from schemas.vision import (VOTING_FRAMES, LocateReply, LocateRequest, ObjectsReply, SceneReply, SceneRequest, SegmentReply,
@@ -27,6 +27,7 @@ from services.common.config import ServiceConfig
 from services.common.frames import FrameRing, FrameRingSettings, FrameSource, FrameTrust, camera_of, fetch_over
 from services.common.service import Service
 from services.core.frames import RGBD
+from services.core.support import SupportPlane
 from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views
 from services.vision.known import AcceptLimits, ObjectDatabase
 from services.vision.known.search import find_known_object
@@ -66,7 +67,8 @@ def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = N
     masks = [request.mask] + [None] * (len(frames) - 1) if request.mask is not None else None
     try:
         fused = fuse_views(frames, point, masks=masks, cache=cache, params=params)
-        obj = fused.object_points_base if fused.object_points_base is not None else object_points_near(fused.points_base, point)
+        obj = (fused.object_points_base if fused.object_points_base is not None
+               else object_points_near(fused.points_base, point, fused.reference.support))
     except FusionError as exc:
         raise BadRequest(str(exc)) from None
     except ObjectCloudError as exc:
@@ -74,7 +76,12 @@ def scene(request: SceneRequest, frames: list[RGBD], cache: ViewCache | None = N
     return SceneReply(object=PointCloud(frame=FRAME_BASE, points_m=obj),
                       scene=PointCloud(frame=FRAME_BASE, points_m=fused.points_base, colors_rgb=fused.colors_rgb,
                                        normals=fused.normals_base),
-                      point_base=tuple(point), alignment_residual_m=fused.residual_m)
+                      point_base=tuple(point), alignment_residual_m=fused.residual_m, support=support_message(fused.reference.support))
+
+
+def support_message(plane: SupportPlane | None) -> Plane | None:
+    """The support plane in B as it travels (``SceneReply.support``)."""
+    return None if plane is None else Plane(frame=FRAME_BASE, normal=tuple(plane.normal), offset_m=float(plane.offset_m))
 
 
 def segment(pixel_uv: tuple[float, float], messages: list[RGBDFrame], segmenter, graspable: list[str],

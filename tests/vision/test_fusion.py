@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import open3d as o3d
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 import services.sim  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
@@ -17,7 +18,8 @@ from services.common.client import call
 from services.common.config import ConfigError, client_of, load_settings
 from services.common.service import Service
 from services.sim.world import SimWorld
-from services.vision.fusion import DEFAULT_FUSION, FusionError, FusionParams, ViewCache, fuse_views, in_crop
+from services.vision.fusion import (DEFAULT_FUSION, FusionError, FusionParams, ReferenceView, ViewCache, fuse_views, in_crop,
+                                    on_reference_surface)
 from services.vision.wiring import VisionConfig, build
 from services.sim.evaluation import look_at
 from services.sim.meshes import mesh_of_spec
@@ -75,6 +77,12 @@ def test_two_views_land_on_the_true_surface(views):
     # The second view adds object surface the first does not see.
     one = fuse_views(frames[:1], center, masks=masks[:1])
     assert len(fused.object_points_base) > 1.2 * len(one.object_points_base)
+    # The support under the point, fitted on the first view: level, the mug above it, the table in it.
+    support = fused.reference.support
+    assert support is not None and support.normal[2] > 0.99
+    assert np.percentile(support.height_m(fused.object_points_base), 5) > -0.002
+    table = fused.points_base[np.abs(support.height_m(fused.points_base)) < 0.004]
+    assert len(table) > 0.3 * len(fused.points_base)
 
 
 def test_a_camera_pose_off_by_millimetres_is_aligned_back(views):
@@ -136,6 +144,7 @@ def test_a_setting_reaches_the_services_fusion(views, router, session, tmp_path)
     across = np.linalg.norm(reply.scene.points_m[:, :2] - np.asarray(reply.point_base)[:2], axis=1)
     assert 0.04 < across.max() <= 0.05 + 1e-9                   # the default column's radius is 0.15 m
     assert len(reply.object.points_m) > 0
+    assert reply.support is not None and reply.support.frame == "base" and reply.support.normal[2] > 0.99
     assert np.linalg.norm(reply.object.points_m[:, :2] - np.asarray(reply.point_base)[:2], axis=1).max() <= 0.05 + 1e-9
 
 
@@ -167,3 +176,32 @@ def test_the_crop_window_holds_every_pixel_of_the_crop(views):
             assert crop_window(frame, c).mean() < 0.97
     behind = frames[0].T_base_cam[:3, 3] - 0.05 * frames[0].T_base_cam[:3, 2]   # the column reaches behind the camera
     assert crop_window(frames[0], behind).all()
+
+
+def test_the_second_view_adds_only_what_the_first_did_not_see(views):
+    """Step 5: the second view's points on surfaces the first holds are left out (most of its table),
+    and nothing it saw is lost: each point of it, processed alone, has a fused point within
+    ``same_surface_m`` whose normal agrees."""
+    frames, _, _, center = views
+    fused = fuse_views(frames, center)
+    assert 0.05 < fused.alignments[1].added < 0.8, fused.alignments[1].added
+    alone = fuse_views(frames[1:], center)
+    d, i = cKDTree(fused.points_base).query(alone.points_base, k=8, distance_upper_bound=DEFAULT_FUSION.same_surface_m)
+    near = np.isfinite(d)
+    normals = fused.normals_base[np.minimum(i, len(fused.points_base) - 1)]
+    agree = near & (np.einsum("ijk,ik->ij", normals, alone.normals_base) > 0.5)
+    assert agree.any(axis=1).mean() > 0.99, agree.any(axis=1).mean()
+
+
+def test_a_thin_wall_seen_from_its_other_side_is_new():
+    """The two sides of a 3 mm wall lie within ``same_surface_m`` of each other; the side facing
+    away from the first camera is still what the second view adds."""
+    ys, zs = np.meshgrid(np.arange(-0.03, 0.03, 0.002), np.arange(0.0, 0.06, 0.002))
+    side = np.column_stack([np.zeros(ys.size), ys.ravel(), zs.ravel()])
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(side))
+    cloud.normals = o3d.utility.Vector3dVector(np.tile([1.0, 0.0, 0.0], (len(side), 1)))  # towards camera 0 at +x
+    reference = ReferenceView(cloud, np.zeros(3), DEFAULT_FUSION)
+    other_side = side - (0.003, 0.0, 0.0)
+    assert not on_reference_surface(reference, other_side, np.array([-0.4, 0.0, 0.03]), DEFAULT_FUSION).any()
+    same_side = side + (0.001, 0.001, 0.0)                 # the first view's side, resampled
+    assert on_reference_surface(reference, same_side, np.array([0.4, 0.1, 0.03]), DEFAULT_FUSION).all()

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.vision.object_cloud import ObjectCloudError, object_points_near
+from services.core.support import SupportPlane
+from services.vision.object_cloud import ObjectCloudError, object_points_near, support_under
 
 
 def _grid(x, y, z) -> np.ndarray:
@@ -33,6 +34,11 @@ def test_the_object_under_the_point_is_cut_from_its_table_and_neighbours():
     assert len(obj) > 0.9 * (target[:, 2] > 0.004).sum()
     assert obj[:, 2].min() > 0.003 and obj[:, 2].max() < 0.07            # not the table, not the shelf
     assert np.abs(obj[:, 1]).max() <= 0.021                               # not the neighbour
+    # The plane, when the caller knows it (the fusion fits it on the first view), is the one used.
+    click = np.array([0.5, 0.0, 0.06])
+    np.testing.assert_array_equal(object_points_near(cloud, click, support_under(cloud, click)), obj)
+    too_high = SupportPlane(np.array([0.0, 0.0, 1.0]), -0.04, 1.0)       # a plane 4 cm up cuts the box
+    assert object_points_near(cloud, click, too_high)[:, 2].min() > 0.04
 
 
 def test_no_table_under_the_point_is_a_clear_error():

@@ -12,7 +12,7 @@ import schemas  # noqa: F401
 from schemas import codec
 from schemas.base import REGISTRY
 from schemas.errors import DecodeError, ErrorCode, ErrorReply
-from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Pose, PoseStamped
+from schemas.geometry import FRAME_BASE, FRAME_CAMERA, FRAME_GRIPPER, Plane, Pose, PoseStamped
 from schemas.grasp import Grasp, GraspList
 from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.driver import ArmCommand, ArmCommandReply, ArmState, CaptureRequest, FramesRequest, GripperCommand, MoveTo, RGBDBurst, Stop, Velocity
@@ -273,6 +273,12 @@ def test_out_of_range_values():
     env["body"]["grasps"][0]["pose"]["orientation_xyzw"] = [0, 0, 0, 2]
     with pytest.raises(DecodeError, match="quaternion norm"):
         codec.decode(pack(env), GraspList)
+
+
+def test_a_plane_normal_must_be_a_unit_vector():
+    assert Plane(frame="base", normal=(0.0, 0.0, 1.0005), offset_m=-0.7).normal[2] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="a unit vector"):
+        Plane(frame="base", normal=(0.0, 0.0, 2.0), offset_m=0.0)
 
 
 def test_rgbd_frame_sizes_must_match_intrinsics():
