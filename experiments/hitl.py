@@ -170,7 +170,7 @@ class Pipeline:
         from schemas.errors import HitlError
         from schemas.quality import CameraMask, RefineRequest
         from schemas.vision import VOTING_FRAMES, DetectRequest, SceneRequest
-        from services.orchestrator.workflow import refine_options
+        from services.orchestrator.workflow import points_of, refine_options
         from services.refine import wiring as refine_wiring
         from services.vision import wiring as vision_wiring
 
@@ -209,7 +209,8 @@ class Pipeline:
                 chosen, tried = refine_options(
                     detected.grasps or [None],
                     lambda grasp: refine_wiring.grasp(
-                        RefineRequest(grasp=grasp, object=fused.object, scene=fused.scene, silhouette=silhouette),
+                        RefineRequest(grasp=grasp, object=fused.object, scene=points_of(fused.scene),
+                                      silhouette=silhouette, support=fused.support),
                         self.refine.refinement, self.refine.arm.pregrasp_distance_m))
                 refined = tried[chosen]
         except HitlError as exc:

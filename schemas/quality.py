@@ -11,7 +11,7 @@ from pydantic import Field
 
 from schemas.arrays import Array
 from schemas.base import Message, Struct
-from schemas.geometry import Pose
+from schemas.geometry import Plane, Pose
 from schemas.grasp import Grasp
 from schemas.sensing import Intrinsics, PointCloud
 
@@ -85,7 +85,7 @@ class RefineRequest(Message):
     """Refine a grasp against the object and scene clouds (dissertation chapter 6)."""
 
     schema_name = "hitl.RefineRequest"
-    schema_version = 1
+    schema_version = 2   # 2: the support plane
 
     grasp: Grasp | None = None
     """The initial grasp in the base frame; None: refine the universal default top-down grasp
@@ -96,6 +96,9 @@ class RefineRequest(Message):
     """The scene around it (table, neighbours), base frame."""
     silhouette: CameraMask | None = None
     """Use this mask as the object silhouette instead of projecting the cloud (Algorithm 6.1)."""
+    support: Plane | None = None
+    """The plane the object stands on, base frame (``SceneReply.support``); None: the refinement fits
+    it to the scene cloud. It must lie under the object's points."""
 
 
 class QualitySummary(Struct):

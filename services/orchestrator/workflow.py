@@ -38,7 +38,7 @@ from schemas.grasp import Grasp
 from schemas.motion import AssistRequest, ExecuteRequest, MotionStopRequest, StageTime, ViewRequest
 from schemas.orchestrator import Path, TaskReply, TaskRequest, TaskView, WorkflowEvent
 from schemas.quality import CameraMask, RefineReply, RefineRequest
-from schemas.sensing import Intrinsics, RGBDFrame
+from schemas.sensing import Intrinsics, PointCloud, RGBDFrame
 from schemas.vision import (VOTING_FRAMES, DetectRequest, LocateReply, LocateRequest, ObjectsRequest, SceneRequest,
                             SegmentReply, SegmentRequest)
 from services.common.frames import FrameTrust
@@ -385,7 +385,8 @@ class Workflow:
             silhouette = CameraMask(mask=seg.mask.astype(np.uint8), intrinsics=seen_in.intrinsics,
                                     T_base_cam=seen_in.T_base_cam)
         return self._refine_confirm_execute(task, frame0, pixel, [
-            RefineRequest(grasp=grasp, object=scene.object, scene=scene.scene, silhouette=silhouette)
+            RefineRequest(grasp=grasp, object=scene.object, scene=points_of(scene.scene), silhouette=silhouette,
+                          support=scene.support)
             for grasp in (seen.options or [None])])
 
     def _locate(self, task: Task, burst: list[RGBDFrame]) -> LocateReply:
@@ -429,7 +430,8 @@ class Workflow:
         # cloud: complete, where the views see one side. No stored grasp: the universal default
         # grasp over the model, as on path b1.
         return self._refine_confirm_execute(task, burst[0], pixel, [
-            RefineRequest(grasp=grasp, object=located.model, scene=scene.scene, silhouette=silhouette)
+            RefineRequest(grasp=grasp, object=located.model, scene=points_of(scene.scene), silhouette=silhouette,
+                          support=scene.support)
             for grasp in (sorted(located.grasps, key=approach_rise) or [None])])
 
     def _refine_confirm_execute(self, task: Task, frame0: RGBDFrame, pixel, requests: list[RefineRequest]) -> str:
@@ -533,6 +535,11 @@ def check_pixel(pixel: tuple[float, float], intrinsics: Intrinsics) -> None:
     if not (0 <= u < intrinsics.width_px and 0 <= v < intrinsics.height_px):
         raise BadRequest(f"pixel ({u:g}, {v:g}) is outside the {intrinsics.width_px}x{intrinsics.height_px} image "
                          f"of view pose 0", field="pixel_uv", width_px=intrinsics.width_px, height_px=intrinsics.height_px)
+
+
+def points_of(cloud: PointCloud) -> PointCloud:
+    """The cloud without its colours and normals: what the refinement reads of the scene (half the bytes)."""
+    return PointCloud(frame=cloud.frame, points_m=cloud.points_m)
 
 
 def ids(frames: list[RGBDFrame]) -> list[str]:

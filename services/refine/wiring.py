@@ -17,6 +17,7 @@ from schemas.quality import (MAX_POSES_PER_REQUEST, CollisionBox, QualityReply, 
                              RefineReply, RefineRequest, StagePose)
 from services.core.arm import PREGRASP_DISTANCE_M, ArmDescription
 from services.core.gripper import GRIPPER
+from services.core.support import SupportPlane
 from services.common.config import ServiceConfig
 from services.common.service import Service
 from services.refine import refinement
@@ -81,12 +82,19 @@ def grasp(request: RefineRequest, params: RefinementParams = DEFAULT_PARAMS,
     if request.silhouette is not None:
         s = request.silhouette
         mask = refinement.CameraMask(mask=s.mask, K=s.intrinsics.matrix(), T_base_cam=s.T_base_cam.matrix())
+    support = None
+    if request.support is not None:
+        if request.support.frame != FRAME_BASE:
+            raise BadRequest(f"the support plane must be in the {FRAME_BASE!r} frame, got {request.support.frame!r}",
+                             field="support.frame")
+        support = SupportPlane(np.asarray(request.support.normal, dtype=np.float64), request.support.offset_m, 1.0)
     obj = request.object.points_m.astype(np.float64)
     scene = None if request.scene is None else request.scene.points_m.astype(np.float64)
     try:
         T_initial = (request.grasp.pose.matrix() if request.grasp is not None
                      else refinement.default_top_down_grasp(obj, silhouette=mask))
-        result = refinement.refine_grasp(T_initial, obj, scene, mask, params=params, approach_sweep_m=approach_sweep_m)
+        result = refinement.refine_grasp(T_initial, obj, scene, mask, params=params, approach_sweep_m=approach_sweep_m,
+                                         support=support)
     except refinement.RefinementInputError as exc:
         raise BadRequest(str(exc), field=exc.field) from None
     category = request.grasp.category if request.grasp is not None else "top-down (default)"

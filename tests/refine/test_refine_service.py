@@ -8,7 +8,7 @@ import pytest
 
 from schemas import keys
 from schemas.errors import ErrorCode, RemoteError
-from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
+from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Plane, Pose
 from schemas.grasp import Grasp
 from schemas.quality import QualityReply, QualityRequest, RefineReply, RefineRequest
 from schemas.sensing import PointCloud
@@ -127,3 +127,26 @@ def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, se
         counts[distance] = (reply.collision_points, "collision" in reply.warnings)
     assert counts[0.0] == (0, False)
     assert counts[0.1][0] > 0 and counts[0.1][1]
+
+
+def test_a_given_support_plane_is_the_one_the_refinement_uses(refine, session):
+    """``RefineRequest.support`` (the vision service's plane, fitted while the arm moved) stands for
+    the fit: the table at z = 0 gives the pose the refinement's own fit gives; a plane 2 cm up the
+    box holds the fingertips above it; one above the object, or in another frame, is refused."""
+    obj, scene = clouds()
+    T = synthetic.top_down((0.505, 0.0, 0.05 + 0.03))
+    initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
+
+    def refined(support):
+        request = RefineRequest(grasp=initial, object=obj, scene=scene, support=support)
+        return call(session, KEY, request, RefineReply, 30).refined.pose.matrix()
+
+    fitted = refined(None)
+    np.testing.assert_allclose(refined(Plane(frame=FRAME_BASE, normal=(0, 0, 1), offset_m=0.0)), fitted, atol=1e-3)
+    raised = refined(Plane(frame=FRAME_BASE, normal=(0, 0, 1), offset_m=-0.02))
+    assert raised[2, 3] > fitted[2, 3] + 0.01
+    for bad, field in ((Plane(frame=FRAME_BASE, normal=(0, 0, 1), offset_m=-0.2), "support"),
+                       (Plane(frame="camera_optical", normal=(0, 0, 1), offset_m=0.0), "support.frame")):
+        with pytest.raises(RemoteError) as err:
+            refined(bad)
+        assert err.value.code == ErrorCode.BAD_REQUEST and err.value.reply.detail.get("field") == field, err.value

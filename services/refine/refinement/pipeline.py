@@ -30,6 +30,7 @@ from scipy.spatial import cKDTree
 from services.core.arm import PREGRASP_DISTANCE_M
 from services.core.collision import count_points_in_boxes, gripper_boxes
 from services.core.gripper import GRIPPER, Gripper2F85
+from services.core.support import SupportPlane
 
 from .coarse import CoarseResult, adjust
 from .depth import refine_depth
@@ -40,7 +41,7 @@ from .inputs import RefinementInputError, check_camera_mask, check_points, valid
 from .params import DEFAULT_PARAMS, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, RefinementParams
 from .result import STAGES, KeptInitial, RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
-from .support import below_support_m, hidden_object_points, object_support, off_support
+from .support import below_support_m, hidden_object_points, object_support, off_support, stands_on
 
 W = RefinementWarning
 
@@ -48,7 +49,7 @@ W = RefinementWarning
 def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray,
                  scene_points_base: np.ndarray | None = None, silhouette: CameraMask | None = None, *,
                  gripper: Gripper2F85 = GRIPPER, params: RefinementParams = DEFAULT_PARAMS,
-                 approach_sweep_m: float = PREGRASP_DISTANCE_M) -> RefinementResult:
+                 approach_sweep_m: float = PREGRASP_DISTANCE_M, support: SupportPlane | None = None) -> RefinementResult:
     """Refine a grasp (dissertation chapter 6).
 
     T_base_grasp: (4, 4) initial T_base_gripper (G: z approach, x closing, y along the finger width),
@@ -62,6 +63,9 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         in diss. 7.2; the refine service passes its ``arm`` setting's). The collision count and the
         back-off to a clear stage include the space the boxes sweep along it, as the detector's
         check does, so that both agree on what a collision is; 0 checks the boxes at the pose only.
+    support: the plane the object stands on, in B, when the caller knows it (the vision service fits
+        it on the first view while the arm moves on); None: fitted here to the scene (``support.py``).
+        A plane the object's points do not stand on is refused (RefinementInputError).
 
     Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose the
     object data cannot refine (no object near it, too few points, no surface around it) comes back
@@ -83,7 +87,11 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         obj, scene, mask = inputs.object_points_base, inputs.scene_points_base, inputs.silhouette
     with timed("support"):
         scene = _obstacles(scene, obj)           # without the object's own points
-        support = object_support(scene, obj)
+        if support is None:
+            support = object_support(scene, obj)
+        elif not stands_on(obj, support):
+            raise RefinementInputError("support", "the object's points do not stand on the given support plane "
+                                                  "(their median height above it is not positive)")
         # The cameras look down: what stands on the support is solid down to it (the detector's
         # height map assumes the same). Without its unseen sides, an object right under the view
         # poses is only its top face, and a finger is refined through its side (issue 13, defect 8).

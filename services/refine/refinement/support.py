@@ -31,9 +31,12 @@ def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
     ``scene`` should not hold the object's own points: a thin object's would tilt the fit."""
     plane = fit_support_plane(scene, distance_m=SUPPORT_DISTANCE_M, up=UP_BASE, near_point=obj.mean(axis=0)) \
         if len(scene) else None
-    if plane is None or np.median(plane.height_m(obj)) <= 0.0:
-        return None
-    return plane
+    return plane if plane is not None and stands_on(obj, plane) else None
+
+
+def stands_on(obj: np.ndarray, plane: SupportPlane) -> bool:
+    """Whether the object's points stand on the plane: their median height above it is positive."""
+    return bool(np.median(plane.height_m(obj)) > 0.0)
 
 
 def off_support(points: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
