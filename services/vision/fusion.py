@@ -343,8 +343,10 @@ def _crop(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> 
         raise FusionError(f"frame {index}: {int(keep.sum())} depth points within {params.crop_radius_m} m of the "
                           f"selected point {np.round(center, 3).tolist()} (down to {params.crop_below_m} m under it; "
                           f"at least {params.min_view_points}); does the camera see it?")
+    kept = np.zeros(frame.shape, bool)
+    kept[valid] = keep                 # the kept pixels, in the row-major order of the points
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[keep]))
-    pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[valid][keep] / 255.0)
+    pc.colors = o3d.utility.Vector3dVector(frame.color_rgb[kept] / 255.0)
     return pc.voxel_down_sample(params.voxel_m)
 
 

@@ -76,6 +76,14 @@ def test_two_views_land_on_the_true_surface(views):
     np.testing.assert_allclose(np.linalg.norm(fused.normals_base, axis=1), 1.0, atol=1e-6)
     # The second view adds object surface the first does not see.
     one = fuse_views(frames[:1], center, masks=masks[:1])
+    # Each point has the colour of the pixel it was seen in (voxels average neighbouring pixels).
+    T_cam_base = np.linalg.inv(frames[0].T_base_cam)
+    p = one.points_base @ T_cam_base[:3, :3].T + T_cam_base[:3, 3]
+    k = frames[0].intrinsics
+    u = np.round(k.cx_px + k.fx_px * p[:, 0] / p[:, 2]).astype(int)
+    v = np.round(k.cy_px + k.fy_px * p[:, 1] / p[:, 2]).astype(int)
+    seen_colour = frames[0].color_rgb[v, u].astype(int)
+    assert np.median(np.abs(one.colors_rgb.astype(int) - seen_colour)) <= 8
     assert len(fused.object_points_base) > 1.2 * len(one.object_points_base)
     # The support under the point, fitted on the first view: level, the mug above it, the table in it.
     support = fused.reference.support
