@@ -114,8 +114,8 @@ class FusionParams:
     """[choice] A later view's point lies on a surface the first view holds (and adds nothing: step 5)
     when a first-view point is within this across and the point within this of its tangent plane:
     1.5 voxels, the farthest a point of one 2 mm sampling of a surface lies from the nearest point of
-    another, plus the depth noise (about 1 mm at 0.5 m). Thinner than the 4 mm wall of a cup, whose
-    other side faces away from the first view and is told apart by that."""
+    another, plus the depth noise (about 1 mm at 0.5 m). As thick as a cup's wall (3 mm): its other
+    side is told apart by facing away from the first view."""
     min_view_points: int = 100
     """A view with fewer points than this in the crop is refused: it holds no surface worth fusing
     (also the fewest ICP correspondences a step is solved from)."""
