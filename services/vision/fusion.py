@@ -295,10 +295,15 @@ def fuse_views(frames: Sequence[RGBD], center_base: Sequence[float], *,
     if any(m is not None for m in masks):
         object_points = np.vstack([_object_points(frame, T, mask, view)
                                    for frame, T, mask, view in zip(frames, T_base_cam, masks, views) if mask is not None])
+    # What a view adds lies off the first view's surfaces (step 5), each on its own voxel grid: the
+    # union of two views needs no second grid (one would merge a sixth of the points, 2 mm apart).
+    # Later views are tested against the first only, so from three views on, two of them may add
+    # the same surface: the grid merges it.
     merged = o3d.geometry.PointCloud()
     for view in views:
         merged += view
-    merged = merged.voxel_down_sample(params.voxel_m) if len(views) > 1 else merged
+    if len(views) > 2:
+        merged = merged.voxel_down_sample(params.voxel_m)
     merged.normalize_normals()
     return FusedCloud(points_base=np.asarray(merged.points), normals_base=np.asarray(merged.normals),
                       colors_rgb=np.round(np.asarray(merged.colors) * 255).astype(np.uint8),
@@ -353,7 +358,9 @@ def _crop(frame: RGBD, center: np.ndarray, index: int, params: FusionParams) -> 
 def _cleaned(pc: o3d.geometry.PointCloud, camera_base: np.ndarray, params: FusionParams) -> o3d.geometry.PointCloud:
     """Step 3's rest: statistical outliers dropped, normals estimated and turned towards the camera."""
     if len(pc.points) <= params.outlier_neighbours:
-        return pc          # a sliver too small to judge: kept as seen (normals from what there is)
+        # Too few points to tell a surface from outliers (what a second view adds where it sees
+        # nothing new): nothing is added, and the fused cloud keeps a normal for every point.
+        return o3d.geometry.PointCloud()
     pc, _ = pc.remove_statistical_outlier(params.outlier_neighbours, params.outlier_std_ratio)
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(params.normal_radius_voxels * params.voxel_m,
                                                              params.normal_max_neighbours))

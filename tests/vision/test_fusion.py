@@ -201,6 +201,16 @@ def test_the_second_view_adds_only_what_the_first_did_not_see(views):
     assert agree.any(axis=1).mean() > 0.99, agree.any(axis=1).mean()
 
 
+def test_the_same_view_twice_adds_almost_nothing(views):
+    frames, _, _, center = views
+    twice = fuse_views([frames[0], replace(frames[0], frame_id="the same pixels again")], center)
+    once = fuse_views(frames[:1], center)
+    assert twice.alignments[1].added < 0.05
+    assert len(once.points_base) <= len(twice.points_base) < 1.05 * len(once.points_base)
+    assert len(twice.normals_base) == len(twice.points_base)
+    np.testing.assert_allclose(np.linalg.norm(twice.normals_base, axis=1), 1.0, atol=1e-6)
+
+
 def test_a_thin_wall_seen_from_its_other_side_is_new():
     """The two sides of a 3 mm wall lie within ``same_surface_m`` of each other; the side facing
     away from the first camera is still what the second view adds."""
