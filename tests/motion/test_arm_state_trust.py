@@ -3,7 +3,6 @@ during a move stops the arm with a typed reason (issue 14, item 3)."""
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -16,6 +15,7 @@ from schemas.geometry import FRAME_BASE, FRAME_GRIPPER, Pose
 from schemas.motion import ViewRequest
 from services.common.client import call
 from services.common.config import client_of
+from services.common.topic import TopicLog
 from services.core.arm import ArmDescription, state_discontinuity
 from services.motion.wiring import MotionConfig
 
@@ -50,16 +50,6 @@ def test_what_one_arm_cannot_do_is_a_discontinuity(later, why):
 def test_a_forged_state_during_a_move_stops_the_arm_with_its_reason(motion, sim, sim_endpoint):
     call(sim, keys.MOTION_VIEW.key("demo"), ViewRequest(index=0), ArmState, 60)
     target = MotionConfig().view_poses[1]
-    states: list[ArmState] = []
-    moving = threading.Event()
-
-    def on_state(sample):
-        s = codec.decode(sample.payload.to_bytes(), ArmState)
-        states.append(s)
-        if s.moving:
-            moving.set()
-
-    sub = sim.declare_subscriber(keys.ARM_STATE.key("demo"), on_state)
     result: dict = {}
 
     def view() -> None:
@@ -69,24 +59,20 @@ def test_a_forged_state_during_a_move_stops_the_arm_with_its_reason(motion, sim,
             result["error"] = exc
 
     mover = threading.Thread(target=view)
-    try:
-        mover.start()
-        assert moving.wait(30), "the arm never started to move"
-        # A stranger claims the arm is already there and still: the foreign arm/state of the issue.
-        forged = state(states[-1].stamp_s + 0.0005, target.position_m, target.orientation_xyzw)
-        with zenoh.open(client_of(sim_endpoint)) as stranger:
-            stranger.put(keys.ARM_STATE.key("demo"), codec.encode(forged))
+    with TopicLog(sim, keys.ARM_STATE, "demo") as states:
+        try:
+            mover.start()
+            states.wait_for(lambda s: s.moving, 30)
+            # A stranger claims the arm is already there and still: the foreign arm/state of the issue.
+            forged = state(states.items[-1].stamp_s + 0.0005, target.position_m, target.orientation_xyzw)
+            with zenoh.open(client_of(sim_endpoint)) as stranger:
+                stranger.put(keys.ARM_STATE.key("demo"), codec.encode(forged))
+                mover.join(30)
+            error = result.get("error")
+            assert error is not None, f"motion believed the forged state: {result}"
+            assert error.code == ErrorCode.UNSAFE and error.detail["cause"] == "arm_state_discontinuous"
+            # The real arm was stopped on its way, short of the target.
+            stopped = states.wait_for(lambda s: not s.moving and s.stamp_s > forged.stamp_s, 10)
+            assert np.linalg.norm(np.subtract(stopped.T_base_gripper.position_m, target.position_m)) > 0.01
+        finally:
             mover.join(30)
-        error = result.get("error")
-        assert error is not None, f"motion believed the forged state: {result}"
-        assert error.code == ErrorCode.UNSAFE and error.detail["cause"] == "arm_state_discontinuous"
-        # The real arm was stopped on its way, short of the target.
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and (states[-1].moving or states[-1].stamp_s <= forged.stamp_s):
-            time.sleep(0.02)
-        last = states[-1]
-        assert not last.moving
-        assert np.linalg.norm(np.subtract(last.T_base_gripper.position_m, target.position_m)) > 0.01
-    finally:
-        sub.undeclare()
-        mover.join(30)
