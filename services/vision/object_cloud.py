@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import open3d as o3d
+from scipy import ndimage
 
 from services.core.support import UP_BASE, SupportPlane, fit_support_plane
 
@@ -51,6 +52,9 @@ def object_points_near(points_base: np.ndarray, point_base: np.ndarray, support:
     above = points[support.height_m(points) > SUPPORT_DISTANCE_M]
     if len(above) < CLUSTER_MIN_POINTS:
         raise ObjectCloudError("nothing stands on the support near the selected point (a flat object needs its mask)")
+    reachable = reachable_from(above, point_base)
+    if reachable.any():                # else nothing is near: the error below says how far the nearest is
+        above = above[reachable]
     labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(above)).cluster_dbscan(
         CLUSTER_EPS_M, CLUSTER_MIN_POINTS))
     kept = labels >= 0
@@ -61,3 +65,17 @@ def object_points_near(points_base: np.ndarray, point_base: np.ndarray, support:
     if distance[nearest] > SELECT_RADIUS_M:
         raise ObjectCloudError(f"the nearest object is {distance[nearest] * 100:.1f} cm from the selected point")
     return above[labels == labels[kept][nearest]]
+
+
+def reachable_from(points: np.ndarray, point_base: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points that DBSCAN could put in a cluster within SELECT_RADIUS_M of the point.
+    On a grid of CLUSTER_EPS_M cells, two points closer than that lie in the same or touching cells,
+    so a DBSCAN cluster never leaves a connected group of occupied cells: the groups holding a point
+    near the selected one are all the clustering needs (the other objects in the crop are left out,
+    and the result is the same)."""
+    cells = np.floor((points - points.min(axis=0)) / CLUSTER_EPS_M).astype(np.intp)
+    occupied = np.zeros(cells.max(axis=0) + 1, bool)
+    occupied[tuple(cells.T)] = True
+    group = ndimage.label(occupied, structure=np.ones((3, 3, 3)))[0][tuple(cells.T)]
+    near = np.sum((points - np.asarray(point_base)) ** 2, axis=1) <= SELECT_RADIUS_M ** 2
+    return np.isin(group, np.unique(group[near]))

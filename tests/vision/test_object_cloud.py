@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from services.core.support import SupportPlane
-from services.vision.object_cloud import ObjectCloudError, object_points_near, support_under
+from services.vision.object_cloud import ObjectCloudError, object_points_near, reachable_from, support_under
 
 
 def _grid(x, y, z) -> np.ndarray:
@@ -45,3 +45,16 @@ def test_no_table_under_the_point_is_a_clear_error():
     wall = _grid([0.6], np.arange(-0.2, 0.2, 0.004), np.arange(0.0, 0.4, 0.004))
     with pytest.raises(ObjectCloudError, match="no support plane"):
         object_points_near(wall, np.array([0.55, 0.0, 0.2]))
+
+
+def test_only_what_dbscan_can_reach_from_the_point_is_clustered():
+    """Groups of occupied 6 mm cells that hold no point near the selected one are left out; a
+    bridge of points closer than the cluster distance joins its group to the selected one."""
+    a = _grid(np.arange(0.40, 0.46, 0.002), np.arange(0.0, 0.04, 0.002), [0.05])
+    b = _grid(np.arange(0.50, 0.56, 0.002), np.arange(0.0, 0.04, 0.002), [0.05])
+    points = np.concatenate([a, b])
+    reached = reachable_from(points, np.array([0.43, 0.02, 0.05]))
+    assert reached[:len(a)].all() and not reached[len(a):].any()
+    bridge = _grid(np.arange(0.46, 0.50, 0.004), [0.02], [0.05])      # 4 mm apart: one cluster distance
+    joined = reachable_from(np.concatenate([points, bridge]), np.array([0.43, 0.02, 0.05]))
+    assert joined.all()
