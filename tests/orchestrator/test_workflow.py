@@ -80,6 +80,10 @@ def stop_motion_afterwards(sim):
     call(sim, keys.MOTION_STOP.key("demo"), MotionStopRequest(), MotionStopReply, 5)
 
 
+#: Zenoh's default lease timeout (DESIGN.md): the latest a router gives up on a silent peer.
+LEASE_S = 10.0
+
+
 @pytest.fixture
 def detect(sim_endpoint, sim, services):
     proc = subprocess.Popen([sys.executable, "-m", "services.detect", "-e", sim_endpoint], cwd=REPO,
@@ -88,7 +92,9 @@ def detect(sim_endpoint, sim, services):
     yield proc
     proc.kill()
     proc.wait()
-    wait_for_token(sim, keys.alive_key("demo", "detect"), present=False, timeout_s=10)
+    # The router drops a killed process's token when its socket closes, or at the latest at Zenoh's
+    # lease timeout (10 s, DESIGN.md): one CI run on two busy cores took the lease.
+    wait_for_token(sim, keys.alive_key("demo", "detect"), present=False, timeout_s=LEASE_S + 10)
 
 
 def scene_and_click(sim, objects: list[str], seed: int) -> tuple[float, float]:
