@@ -132,7 +132,8 @@ def test_the_arm_setting_sets_the_approach_the_collision_check_sweeps(router, se
 def test_a_given_support_plane_is_the_one_the_refinement_uses(refine, session):
     """``RefineRequest.support`` (the vision service's plane, fitted while the arm moved) stands for
     the fit: the table at z = 0 gives the pose the refinement's own fit gives; a plane 2 cm up the
-    box holds the fingertips above it; one above the object, or in another frame, is refused."""
+    box holds the fingertips above it; one above the object, tilted like a box side, or in another
+    frame, is refused."""
     obj, scene = clouds()
     T = synthetic.top_down((0.505, 0.0, 0.05 + 0.03))
     initial = Grasp(pose=Pose.from_matrix(T, FRAME_BASE, FRAME_GRIPPER), width_m=0.085, score=0.5, category="top")
@@ -146,6 +147,7 @@ def test_a_given_support_plane_is_the_one_the_refinement_uses(refine, session):
     raised = refined(Plane(frame=FRAME_BASE, normal=(0, 0, 1), offset_m=-0.02))
     assert raised[2, 3] > fitted[2, 3] + 0.01
     for bad, field in ((Plane(frame=FRAME_BASE, normal=(0, 0, 1), offset_m=-0.2), "support"),
+                       (Plane(frame=FRAME_BASE, normal=(0, 0.6, 0.8), offset_m=0.0), "support"),   # 37 deg: a box side
                        (Plane(frame="camera_optical", normal=(0, 0, 1), offset_m=0.0), "support.frame")):
         with pytest.raises(RemoteError) as err:
             refined(bad)

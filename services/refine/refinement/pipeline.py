@@ -41,7 +41,7 @@ from .inputs import RefinementInputError, check_camera_mask, check_points, valid
 from .params import DEFAULT_PARAMS, MIN_OBJECT_POINTS, OBJECT_EXCLUSION_RADIUS_M, RefinementParams
 from .result import STAGES, KeptInitial, RefinementResult, RefinementWarning
 from .silhouette import CameraMask, Silhouette, from_cloud, from_mask, silhouette_roi
-from .support import below_support_m, hidden_object_points, object_support, off_support, stands_on
+from .support import below_support_m, given_support_problem, hidden_object_points, object_support, off_support
 
 W = RefinementWarning
 
@@ -65,7 +65,8 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         check does, so that both agree on what a collision is; 0 checks the boxes at the pose only.
     support: the plane the object stands on, in B, when the caller knows it (the vision service fits
         it on the first view while the arm moves on); None: fitted here to the scene (``support.py``).
-        A plane the object's points do not stand on is refused (RefinementInputError).
+        A plane tilted more than the own fit allows, or one the object's points do not stand on, is
+        refused (RefinementInputError).
 
     Raises :class:`RefinementInputError` (a ValueError, with ``.field``) on bad input. A pose the
     object data cannot refine (no object near it, too few points, no surface around it) comes back
@@ -89,9 +90,8 @@ def refine_grasp(T_base_grasp: np.ndarray | None, object_points_base: np.ndarray
         scene = _obstacles(scene, obj)           # without the object's own points
         if support is None:
             support = object_support(scene, obj)
-        elif not stands_on(obj, support):
-            raise RefinementInputError("support", "the object's points do not stand on the given support plane "
-                                                  "(their median height above it is not positive)")
+        elif (problem := given_support_problem(obj, support)) is not None:
+            raise RefinementInputError("support", problem)
         # The cameras look down: what stands on the support is solid down to it (the detector's
         # height map assumes the same). Without its unseen sides, an object right under the view
         # poses is only its top face, and a finger is refined through its side (issue 13, defect 8).

@@ -20,7 +20,7 @@ from scipy import ndimage
 
 from services.core.collision import gripper_boxes, lowest_point_m
 from services.core.gripper import GRIPPER, Gripper2F85
-from services.core.support import UP_BASE, SupportPlane, fit_support_plane
+from services.core.support import UP_BASE, PlaneFitParams, SupportPlane, fit_support_plane
 
 from .params import HIDDEN_SIDE_CELL_M, HIDDEN_SIDE_MIN_M, SUPPORT_DISTANCE_M
 
@@ -37,6 +37,19 @@ def object_support(scene: np.ndarray, obj: np.ndarray) -> SupportPlane | None:
 def stands_on(obj: np.ndarray, plane: SupportPlane) -> bool:
     """Whether the object's points stand on the plane: their median height above it is positive."""
     return bool(np.median(plane.height_m(obj)) > 0.0)
+
+
+def given_support_problem(obj: np.ndarray, plane: SupportPlane) -> str | None:
+    """Why a support plane the caller gave cannot be the object's (None when it can): it must face
+    up as the refinement's own fit does (within ``PlaneFitParams.max_tilt_deg`` of base +z), and
+    the object must stand on it."""
+    limit_deg = PlaneFitParams().max_tilt_deg
+    tilt_deg = float(np.degrees(np.arccos(np.clip(plane.normal @ UP_BASE, -1.0, 1.0))))
+    if tilt_deg > limit_deg:
+        return f"the given support plane is tilted {tilt_deg:.1f} deg from base +z (at most {limit_deg:g})"
+    if not stands_on(obj, plane):
+        return "the object's points do not stand on the given support plane (their median height above it is not positive)"
+    return None
 
 
 def off_support(points: np.ndarray, plane: SupportPlane | None) -> np.ndarray:
