@@ -86,14 +86,14 @@ class HybridSegmenter(Segmenter):
     def segment_at(self, frame: RGBD, pixel_uv: tuple[float, float]) -> list[Instance]:
         found = self.geometry.segment_at(frame, pixel_uv)
         u, v = (int(np.clip(round(c), 0, n - 1)) for c, n in zip(pixel_uv, frame.shape[::-1]))
+        under = next((i for i, inst in enumerate(found) if inst.mask[v, u]), None)
+        if under is None and select_at_pixel(found, pixel_uv, self.radius_px) is not None:
+            return found                              # geometry has an instance near the click: no miss to fill
         seen = select_at_pixel(self.network.segment_at(frame, pixel_uv), pixel_uv, self.radius_px)
         if seen is None:
             return found
         net = seen.mask
-        under = next((i for i, inst in enumerate(found) if inst.mask[v, u]), None)
         if under is None:
-            if select_at_pixel(found, pixel_uv, self.radius_px) is not None:
-                return found                          # geometry has an instance near the click
             free = net & ~np.any([inst.mask for inst in found], axis=0) if found else net
             if not free[v, u]:
                 return found
